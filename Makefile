@@ -1,0 +1,33 @@
+# Two entry points for a fresh machine; both bootstrap .venv themselves.
+#   make run    the main job
+#   make test   the test suite (what CI runs)
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test table figures bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/pbetc table
+
+test: $(STAMP)
+	$(PY) -m pytest tests
+
+table: $(STAMP)
+	$(VENV)/bin/pbetc table --json table1.json
+
+figures: $(STAMP)
+	$(VENV)/bin/pbetc figures --out figures
+
+bench: $(STAMP)
+	$(PY) scripts/bench_core.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

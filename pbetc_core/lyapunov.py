@@ -1,0 +1,167 @@
+"""Profile functionals, the dynamic variable m and the Lyapunov function with its barrier.
+
+Shared by every trigger, the simulator and the ROS monitor, so each formula
+of the paper is written here once:
+
+d(t) = U_j - int_0^1 k(y) u(y,t) dy                               (dt)
+V(t) = B/2 ||w[t]||^2 + m(t),  w = u - int_0^x K(x,y) u(y) dy     (abx), (ctbtd)
+W(t) = e^{-b* t} V0 - V(t)                                        (aacbnmh)
+dm/dt = -eta m - rho d^2 + beta1 ||u||^2 + beta2 u(1)^2 + c W     (ggl); c = 0: (obetbc3m)
+robust: c max{0, W} in place of c W                               (ggld)
+
+Integration rule for m between two samples t0 < t1 (used everywhere): the
+ODE is linear in m, dm/dt = -(eta + c) m + g(t) with g free of m; the linear
+part is integrated exactly and g is interpolated linearly between its values
+just after the earlier sample (after any input update there, so d = 0 at an
+event) and just before the later one:
+m1 = e^{-a D} m0 + g0 phi1 + (g1 - g0) (D - phi1)/(a D), phi1 = (1 - e^{-a D})/a.
+For the robust variant the branch (c or 0) is the one of the earlier sample.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .design import TriggerDesign
+
+__all__ = ["Samples", "ProfileFunctionals", "PerformanceState"]
+
+
+@dataclass
+class Samples:
+    """Scalar functionals of a sequence of profile samples (1-D arrays of equal length).
+
+    ``ku`` = int k u (so U_j = ku at an event), ``u1`` = u(1,t),
+    ``nu2`` = ||u||^2, ``nw2`` = ||w||^2 (trapezoid on the grid).
+    """
+
+    t: np.ndarray
+    ku: np.ndarray
+    u1: np.ndarray
+    nu2: np.ndarray
+    nw2: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __getitem__(self, index) -> "Samples":
+        return Samples(*(np.atleast_1d(getattr(self, f)[index]) for f in ("t", "ku", "u1", "nu2", "nw2")))
+
+
+class ProfileFunctionals:
+    """Maps profiles on the grid to :class:`Samples`; the same quadrature as the design."""
+
+    def __init__(self, design: TriggerDesign):
+        grid = design.plant.grid
+        self.grid = grid
+        self.k_weights = grid.weights * design.kernels.k  # (etcla): U = int k u
+        self.transform = np.eye(grid.nodes) - grid.volterra(design.kernels.K)  # (ctbtd)
+
+    def __call__(self, t, profiles: np.ndarray) -> Samples:
+        """``profiles``: (nodes,) or (n, nodes) with times ``t``."""
+        u = np.atleast_2d(np.asarray(profiles, dtype=float))
+        w = u @ self.transform.T
+        return Samples(np.atleast_1d(np.asarray(t, dtype=float)), u @ self.k_weights, u[:, -1].copy(),
+                       self.grid.norm2(u), self.grid.norm2(w))
+
+    def control(self, profile: np.ndarray) -> float:
+        """(etcla): U_j = int_0^1 k(y) u(y, t_j) dy."""
+        return float(np.asarray(profile) @ self.k_weights)
+
+
+class PerformanceState:
+    """m, V, W and the barrier along a stream of samples and held inputs.
+
+    ``advance`` integrates m over a block of samples taken while the input
+    ``U`` was held; ``apply_input`` records an update at the last sample.
+    """
+
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+        self.p, self.c, self.robust = design, float(c), bool(robust)
+        self.t = self.m = self.U = self.V0 = self.g_prev = self.W = None
+
+    # -- formulas ---------------------------------------------------------------
+    def barrier(self, t):
+        """e^{-b* t} V0 (hhf), (asrt)."""
+        return self.V0 * np.exp(-self.p.b_star * np.asarray(t))
+
+    def lyapunov(self, nw2, m):
+        """(abx) / (apry): V = B/2 ||w||^2 + m."""
+        return 0.5 * self.p.B * np.asarray(nw2) + m
+
+    def residual(self, t, nw2, m):
+        """(aacbnmh): W = e^{-b* t} V0 - V."""
+        return self.barrier(t) - self.lyapunov(nw2, m)
+
+    def weight(self, W):
+        """W (mgw) or max{0, W} (mgwd) for the robust variant."""
+        return np.maximum(W, 0.0) if self.robust else W
+
+    def forcing(self, s: Samples, d):
+        """Parts of g in dm/dt = -(eta + c) m + g0 + c g1 (ggl)/(ggld), W = g1 - m."""
+        p = self.p
+        g0 = -p.rho * d**2 + p.beta1 * s.nu2 + p.beta2 * s.u1**2
+        g1 = self.barrier(s.t) - 0.5 * p.B * s.nw2
+        return g0, g1
+
+    def gamma_continuous(self, d, m, W):
+        """(mgw)/(mgwd): Gamma = d^2 - gamma m - (c/rho) W."""
+        p = self.p
+        return d**2 - p.gamma * m - (self.c / p.rho) * self.weight(W)
+
+    # -- state ----------------------------------------------------------------
+    def start(self, s0: Samples) -> float:
+        """First sample: V0 = V(0) (asf) with m(0) = m0; returns U_0 (an event at t = 0)."""
+        self.t, self.m = float(s0.t[0]), float(self.p.m0)
+        self.V0 = float(self.lyapunov(s0.nw2[0], self.m))
+        self.V0 *= np.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
+        self.W = float(self.residual(self.t, s0.nw2[0], self.m))
+        self.U = float(s0.ku[0])
+        self.g_prev = tuple(float(v[0]) for v in self.forcing(s0, np.zeros(1)))
+        return self.U
+
+    def _c_eff(self, W) -> float:
+        return 0.0 if (self.robust and W < 0) else self.c
+
+    def advance(self, s: Samples):
+        """Integrate m through the block ``s`` (input held at ``self.U``).
+
+        Returns (d, m, W) arrays at the block's samples, before any update.
+        Within one block the robust branch is the one at the block's start;
+        callers feed one sample at a time when W may change sign.
+        """
+        p = self.p
+        c_eff = self._c_eff(self.W)
+        a = p.eta + c_eff
+        d = self.U - s.ku
+        g0, g1 = self.forcing(s, d)
+        g = g0 + c_eff * g1
+        times = np.concatenate([[self.t], s.t])
+        D = np.diff(times)
+        E = np.exp(-a * D)
+        phi1 = -np.expm1(-a * D) / a
+        phi2 = (D - phi1) / (a * D)
+        g_before = np.concatenate([[self.g_prev[0] + c_eff * self.g_prev[1]], g[:-1]])
+        drive = (phi1 - phi2) * g_before + phi2 * g
+        if len(s) == 1:
+            m = np.array([E[0] * self.m + drive[0]])
+        elif np.allclose(D, D[0], rtol=1e-9, atol=0):
+            m, _ = lfilter([1.0], [1.0, -E[0]], drive, zi=[E[0] * self.m])
+        else:
+            m = np.empty(len(s))
+            prev = self.m
+            for i in range(len(s)):
+                prev = m[i] = E[i] * prev + drive[i]
+        W = g1 - m
+        return d, m, W, (g0, g1)
+
+    def commit(self, s: Samples, index: int, m, W, g, update: bool) -> None:
+        """Accept the block up to and including ``index``; ``update``: new input there."""
+        self.t, self.m, self.W = float(s.t[index]), float(m[index]), float(W[index])
+        if update:
+            self.U = float(s.ku[index])
+            self.g_prev = tuple(float(v[0]) for v in self.forcing(s[index], np.zeros(1)))
+        else:
+            self.g_prev = (float(g[0][index]), float(g[1][index]))

@@ -1,0 +1,271 @@
+"""Deterministic closed-loop simulation of the plant under one event trigger.
+
+Two engines give the same events (tested, and compared in scripts/bench_core.py):
+``plain`` steps the tridiagonal implicit-Euler solve sample by sample;
+``modal`` (default) propagates the same recursion exactly in its eigenbasis
+between events, a whole block of samples at once, dropping modes whose
+contribution is below rounding. The trigger objects are the same in both.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .design import TriggerDesign
+from .lyapunov import ProfileFunctionals, Samples
+from .model import PlantModel
+from .triggers import EventTrigger, make_trigger
+from .validation import require
+
+__all__ = ["SimulationResult", "simulate", "INVARIANTS"]
+
+INVARIANTS = {
+    "m_positive": "m(t) > 0 (Lemma 1, R3)",
+    "gamma_nonpositive": "Gamma(t) <= 0 between events, at every sample the trigger sees",
+    "barrier": "V(t) <= e^{-b* t} V0 (asrt), (hhf)",
+    "dwell": "t_{j+1} - t_j >= tau (mdt) (h for PETC)",
+}
+
+
+@dataclass
+class SimulationResult:
+    strategy: str
+    c: float
+    robust: bool
+    horizon_s: float
+    dt: float
+    sensor_period: float
+    event_times: np.ndarray
+    inputs: np.ndarray
+    traces: dict = field(repr=False)
+    invariant_violations: list = field(default_factory=list)
+    invariant_violation_counts: dict = field(default_factory=dict)
+    engine: str = "modal"
+    wall_s: float = 0.0
+
+    @property
+    def updates(self) -> int:
+        """Number of control updates including the one at t = 0."""
+        return int(len(self.event_times))
+
+    @property
+    def dwell_times(self) -> np.ndarray:
+        return np.diff(self.event_times)
+
+    @property
+    def avg_dwell_s(self) -> float:
+        """Mean of the inter-event intervals (nan with fewer than two events)."""
+        dw = self.dwell_times
+        return float(dw.mean()) if dw.size else math.nan
+
+    @property
+    def min_dwell_s(self) -> float:
+        dw = self.dwell_times
+        return float(dw.min()) if dw.size else math.nan
+
+    @property
+    def barrier_respected(self) -> bool:
+        return self.invariant_violation_counts.get("barrier", 0) == 0
+
+    def summary(self) -> dict:
+        return {
+            "strategy": self.strategy, "c": self.c, "robust": self.robust, "horizon_s": self.horizon_s,
+            "dt": self.dt, "sensor_period": self.sensor_period, "engine": self.engine,
+            "updates": self.updates, "avg_dwell_s": self.avg_dwell_s, "min_dwell_s": self.min_dwell_s,
+            "barrier_respected": self.barrier_respected,
+            "invariant_violations": self.invariant_violations,
+            "invariant_violation_counts": self.invariant_violation_counts,
+        }
+
+    def as_dict(self) -> dict:
+        out = self.summary()
+        out["event_times"] = self.event_times.tolist()
+        out["inputs"] = self.inputs.tolist()
+        out["dwell_times"] = self.dwell_times.tolist()
+        return out
+
+
+class _Recorder:
+    """Decimated traces and the invariant checks, fed block by block."""
+
+    MAX_LISTED = 20
+
+    def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float):
+        self.trigger, self.every, self.tol_dwell = trigger, every, tolerance_dwell
+        self.rows = {k: [] for k in ("t", "norm_u", "V", "W", "m", "d2", "gamma", "barrier")}
+        self.violations: list = []
+        self.counts: dict = {}
+        self.seen = 0
+
+    def violation(self, name, t, value):
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if len(self.violations) < self.MAX_LISTED:
+            self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": float(t),
+                                    "value": float(value)})
+
+    def block(self, s: Samples, res, event_index_in_block: int | None):
+        tr, st = self.trigger, self.trigger.state
+        k = res.consumed
+        t = s.t[:k]
+        m, W, gamma = res.m, res.W, res.gamma
+        scale = st.barrier(t)
+        bad = np.flatnonzero(~(m > 0))
+        if bad.size:
+            self.violation("m_positive", t[bad[0]], m[bad[0]])
+        check = np.ones(k, bool)
+        if event_index_in_block is not None and tr.family == "cetc":
+            check[event_index_in_block] = False  # CETC's event sample is where Gamma crossed
+        tol = 1e-9 * scale
+        bad = np.flatnonzero(check & (gamma > tol))
+        if bad.size:
+            self.violation("gamma_nonpositive", t[bad[0]], gamma[bad[0]])
+        if not tr.robust:
+            bad = np.flatnonzero(W < -tol)
+            if bad.size:
+                self.violation("barrier", t[bad[0]], W[bad[0]])
+        if res.event and len(tr.events) >= 2:
+            dwell = tr.events[-1][0] - tr.events[-2][0]
+            if dwell < tr.min_dwell_bound - self.tol_dwell:
+                self.violation("dwell", tr.events[-1][0], dwell)
+        idx = np.arange(self.seen, self.seen + k)
+        pick = np.flatnonzero(idx % self.every == 0)
+        if event_index_in_block is not None:
+            pick = np.union1d(pick, [event_index_in_block])
+        self.seen += k
+        if pick.size:
+            r = self.rows
+            r["t"].append(t[pick]); r["norm_u"].append(np.sqrt(s.nu2[pick]))
+            r["V"].append(st.lyapunov(s.nw2[pick], m[pick])); r["W"].append(W[pick]); r["m"].append(m[pick])
+            r["d2"].append(res.d[pick] ** 2); r["gamma"].append(gamma[pick]); r["barrier"].append(scale[pick])
+
+    def traces(self) -> dict:
+        return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.rows.items()}
+
+
+def simulate(
+    design: TriggerDesign,
+    u0: np.ndarray,
+    *,
+    strategy: str = "p-cetc",
+    c: float = 1.0,
+    robust: bool = False,
+    horizon: float = 500.0,
+    dt: float = 0.001,
+    sensor_period: float | None = None,
+    engine: str = "modal",
+    trace_dt: float = 0.05,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Run the closed loop (ctpe1)-(ctpe3) with (etcla) under ``strategy`` for ``horizon`` s.
+
+    ``sensor_period`` (default dt, a multiple of dt) is how often the trigger
+    sees a profile sample; events happen only at those samples.
+    """
+    require(np.isfinite(horizon) and horizon > 0, "simulation: horizon > 0", horizon=horizon)
+    model = PlantModel(design.plant, dt)
+    sensor_period = dt if sensor_period is None else float(sensor_period)
+    ratio = sensor_period / dt
+    require(sensor_period > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
+            "simulation: sensor_period must be a positive multiple of dt", sensor_period=sensor_period, dt=dt)
+    stride = int(round(ratio))
+    if design.plant.theta2:
+        u0 = np.array(u0, dtype=float)
+        u0[0] = 0.0
+    n_samples = int(math.floor(horizon / sensor_period + 1e-9))
+    trigger = make_trigger(strategy, design, c, robust)
+    F = ProfileFunctionals(design)
+    rec = _Recorder(trigger, max(1, int(round(trace_dt / sensor_period))), tolerance_dwell=sensor_period * (1 + 1e-9))
+    t_wall = time.perf_counter()
+    trigger.start(F(0.0, u0))
+    rec.block(F(0.0, u0), _first_result(trigger, F(0.0, u0)), 0)
+    if engine == "plain":
+        _run_plain(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
+    elif engine == "modal":
+        _run_modal(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
+    else:
+        raise ValueError(f"unknown engine {engine!r}; choose 'modal' or 'plain'")
+    times = np.array([e[0] for e in trigger.events])
+    inputs = np.array([e[1] for e in trigger.events])
+    return SimulationResult(trigger.name.replace("-robust", ""), trigger.c, robust, float(horizon), float(dt),
+                            sensor_period, times, inputs, rec.traces(), rec.violations, rec.counts, engine,
+                            time.perf_counter() - t_wall)
+
+
+def _first_result(trigger: EventTrigger, s0: Samples):
+    from .triggers import BlockResult
+    st = trigger.state
+    d = np.zeros(1)
+    m = np.array([st.m])
+    W = np.array([st.W])
+    return BlockResult(1, True, d, m, W, st.gamma_continuous(d, m, W))
+
+
+def _run_plain(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+    u = np.array(u0, dtype=float)
+    U = trigger.U
+    report = max(1, n_samples // 200)
+    for n in range(1, n_samples + 1):
+        for _ in range(stride):
+            u = model.step(u, U)
+        s = F(n * period, u)
+        res = trigger.process(s)
+        rec.block(s, res, 0 if res.event else None)
+        U = trigger.U
+        if progress and n % report == 0:
+            progress(n / n_samples)
+
+
+def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+    mp = model.modal()
+    P = mp.from_modal  # u[first:] = P z
+    first = mp.first
+    kz = F.k_weights[first:] @ P  # int k u
+    psi = P[-1]  # u(1)
+    sqw = np.sqrt(F.grid.weights)
+    Cw = (sqw[:, None] * F.transform[:, first:]) @ P  # ||w||^2 = |Cw z|^2
+    G = Cw.T @ Cw  # so that ||w||^2 = z^T G z, cheap on few kept modes
+    z = mp.encode(np.asarray(u0, dtype=float))
+    n = 0
+    block = 32
+    rounding = 1e-18
+    while n < n_samples:
+        U = trigger.U
+        zs = mp.fixed_per_input * U
+        e = z - zs
+        kz_zs, psi_zs, Gzs = kz @ zs, psi @ zs, G @ zs
+        zGz = zs @ Gzs
+        L = min(block, n_samples - n)
+        known = trigger.next_event_time()
+        if known is not None:  # self-triggered: propagate straight to the scheduled sample
+            L = int(min(max(1, math.ceil(known / period - 1e-9) - n), n_samples - n))
+        steps = stride * np.arange(1, L + 1)
+        scale = np.linalg.norm(zs) + np.linalg.norm(e) + 1e-300
+        parts = [[], [], [], []]
+        lo = 0
+        while lo < L:  # geometric segments: fast modes die out, later segments keep fewer
+            hi = min(L, max(2 * lo, lo + 1))
+            seg = steps[lo:hi]
+            size = np.abs(e) * np.exp(mp.log_r * seg[0])
+            significant = np.flatnonzero(size > rounding * scale)
+            r = significant[-1] + 1 if significant.size else 1
+            R = np.exp(np.outer(seg, mp.log_r[:r])) * e[:r]  # z - z* on the kept modes
+            parts[0].append(kz_zs + R @ kz[:r])
+            parts[1].append(psi_zs + R @ psi[:r])
+            parts[2].append(zs @ zs + 2 * (R @ zs[:r]) + np.einsum("ij,ij->i", R, R))
+            parts[3].append(zGz + 2 * (R @ Gzs[:r]) + np.einsum("ij,ij->i", R @ G[:r, :r], R))
+            lo = hi
+        ku, u1, nu2, nw2 = (np.concatenate(p) for p in parts)
+        t = (n + np.arange(1, L + 1)) * period
+        s = Samples(t, ku, u1, nu2, nw2)
+        res = trigger.process(s)
+        k = res.consumed
+        rec.block(s, res, k - 1 if res.event else None)
+        z = zs + np.exp(mp.log_r * steps[k - 1]) * e
+        n += k
+        block = 32 if res.event else min(2 * block, 4096)
+        if progress:
+            progress(n / n_samples)

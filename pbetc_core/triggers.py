@@ -1,0 +1,200 @@
+"""The six event triggers of Section 3 (R/P-CETC, R/P-PETC, R/P-STC) and the robust variant.
+
+One interface for the simulator and the ROS trigger node: ``start`` takes the
+first sample and returns U_0 (an event at t = 0); ``process`` takes a block of
+later samples and consumes them up to and including the first event, after
+which the caller resumes with samples taken under the new input. c = 0 gives
+the regular trigger (Remark 5); ``robust`` uses max{0, W} (mgwd), (ggld).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import TriggerDesign
+from .lyapunov import PerformanceState, Samples
+
+__all__ = [
+    "STRATEGIES", "EventTrigger", "PerformanceBarrierCETC", "PerformanceBarrierPETC",
+    "PerformanceBarrierSTC", "BlockResult", "make_trigger",
+]
+
+STRATEGIES = ("r-cetc", "p-cetc", "r-petc", "p-petc", "r-stc", "p-stc")
+
+
+@dataclass
+class BlockResult:
+    """What ``process`` consumed: arrays cover the consumed samples, values before any update."""
+
+    consumed: int
+    event: bool
+    d: np.ndarray
+    m: np.ndarray
+    W: np.ndarray
+    gamma: np.ndarray
+
+
+class EventTrigger:
+    """Common machinery: m-integration, the held input and the event bookkeeping."""
+
+    family = ""
+
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+        self.design = design
+        self.state = PerformanceState(design, c, robust)
+        self.events: list[tuple[float, float]] = []
+
+    @property
+    def c(self) -> float:
+        return self.state.c
+
+    @property
+    def robust(self) -> bool:
+        return self.state.robust
+
+    @property
+    def U(self) -> float:
+        return self.state.U
+
+    @property
+    def updates(self) -> int:
+        return len(self.events)
+
+    @property
+    def name(self) -> str:
+        return ("p-" if self.c > 0 else "r-") + self.family + ("-robust" if self.robust else "")
+
+    @property
+    def min_dwell_bound(self) -> float:
+        """Lower bound on dwell times the theory gives: tau (mdt); h for PETC."""
+        return self.design.tau
+
+    def next_event_time(self) -> float | None:
+        """When the next event is already known (self-triggered), else None."""
+        return None
+
+    def start(self, s0: Samples) -> float:
+        U = self.state.start(s0)
+        self.events = [(self.state.t, U)]
+        self._on_event(s0, 0)
+        return U
+
+    def _event_mask(self, s: Samples, d, m, W, gamma) -> np.ndarray:
+        raise NotImplementedError
+
+    def _on_event(self, s: Samples, index: int) -> None:
+        """Hook run after an update at ``s[index]``."""
+
+    def process(self, s: Samples) -> BlockResult:
+        """Consume ``s`` up to and including its first event (or all of it)."""
+        st = self.state
+        d, m, W, g = st.advance(s)
+        gamma = st.gamma_continuous(d, m, W)
+        n = len(s)
+        if st.robust:
+            # the max{0,W} branch of an interval is the one at its start: stop where it flips
+            flips = np.flatnonzero((W < 0) != (st.W < 0))
+            if flips.size:
+                n = int(flips[0]) + 1
+        mask = self._event_mask(s, d[:n], m[:n], W[:n], gamma[:n])
+        hits = np.flatnonzero(mask)
+        event = bool(hits.size)
+        last = int(hits[0]) if event else n - 1
+        st.commit(s, last, m, W, g, update=event)
+        if event:
+            self.events.append((st.t, st.U))
+            self._on_event(s, last)
+        k = last + 1
+        return BlockResult(k, event, d[:k], m[:k], W[:k], gamma[:k])
+
+
+class PerformanceBarrierCETC(EventTrigger):
+    """R-CETC (tnxt)-(obetbc3m) for c = 0, P-CETC (petzq)-(aaaae) for c > 0.
+
+    Event at the first sample with Gamma = d^2 - gamma m - (c/rho) W > 0 (mgw).
+    """
+
+    family = "cetc"
+
+    def _event_mask(self, s, d, m, W, gamma):
+        return gamma > 0
+
+
+class PerformanceBarrierPETC(EventTrigger):
+    """R/P-PETC (petwq), (tildeGqwrefa): checked only at t = n h, event iff Gamma~ > 0.
+
+    Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m - (a c/rho) e^{-c h} W.
+    """
+
+    family = "petc"
+
+    @property
+    def min_dwell_bound(self) -> float:
+        return self.design.h
+
+    def gamma_periodic(self, d, m, W):
+        """(tildeGqwrefa)."""
+        p, c = self.design, self.c
+        return ((p.a + p.gamma * p.rho) * math.exp(p.a * p.h) * d**2 - p.gamma * p.rho * d**2
+                - p.gamma * p.a * m - (p.a * c / p.rho) * math.exp(-c * p.h) * self.state.weight(W))
+
+    def is_check_instant(self, t) -> np.ndarray:
+        """t = n h (petwq), to within 1e-6 h."""
+        ratio = np.asarray(t) / self.design.h
+        return np.abs(ratio - np.rint(ratio)) <= 1e-6
+
+    def _event_mask(self, s, d, m, W, gamma):
+        return self.is_check_instant(s.t[: len(d)]) & (self.gamma_periodic(d, m, W) > 0)
+
+
+class PerformanceBarrierSTC(EventTrigger):
+    """R/P-STC (stss)-(aasder): the next event is scheduled at each event.
+
+    t_{j+1} = t_j + max{tau, tau_check(t_j)} (stss), (cvbsq) with tau_check of (aacbnm).
+    The schedule is kept in continuous time; an update happens at the first
+    sample at or after the scheduled time.
+    """
+
+    family = "stc"
+
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+        super().__init__(design, c, robust)
+        self.scheduled = 0.0
+
+    def self_trigger_interval(self, nu2: float, m: float, W: float) -> float:
+        """G^p = max{tau, tau_check} from (cvbsq), (aacbnm) with H = (aasder) ||u||^2."""
+        p, c = self.design, self.c
+        H = p.H_coefficient * nu2
+        lam = p.plant.lam_max
+        if H <= 0:
+            return math.inf
+        shared = p.gamma * p.rho * H / (2 * lam + p.eta)
+        numerator = p.gamma * m + shared + (c / p.rho) * float(self.state.weight(W))
+        if numerator <= 0:
+            return p.tau
+        tau_check = math.log(numerator / (H + shared)) / (2 * lam + p.eta + c)
+        return max(p.tau, tau_check)
+
+    def next_event_time(self) -> float | None:
+        return self.scheduled
+
+    def _on_event(self, s, index):
+        base = self.state.t if len(self.events) == 1 else self.scheduled
+        self.scheduled = base + self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
+
+    def _event_mask(self, s, d, m, W, gamma):
+        tol = 1e-9 * max(1.0, abs(self.scheduled))
+        return s.t[: len(d)] >= self.scheduled - tol
+
+
+_FAMILIES = {"cetc": PerformanceBarrierCETC, "petc": PerformanceBarrierPETC, "stc": PerformanceBarrierSTC}
+
+
+def make_trigger(strategy: str, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> EventTrigger:
+    """Trigger for ``strategy`` in :data:`STRATEGIES`; ``r-*`` forces c = 0."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    kind, family = strategy.split("-")
+    return _FAMILIES[family](design, 0.0 if kind == "r" else c, robust)
