@@ -23,13 +23,14 @@ from scipy.special import iv, jv
 
 from .model import Plant
 
-__all__ = ["Kernels", "closed_form_kernels", "numerical_kernels", "bessel_ratio", "kernels_for"]
+__all__ = ["Kernels", "bessel_kernel", "closed_form_kernels", "numerical_kernels", "bessel_ratio", "kernels_for",
+           "inversion_residual"]
 
 
 def bessel_ratio(s: np.ndarray, order: int = 0) -> np.ndarray:
     """d^m/ds^m of F(s) = I1(sqrt s)/sqrt s, extended to s < 0 as J1(sqrt(-s))/sqrt(-s).
 
-    F^(m)(s) = I_{m+1}(z) / (2^m z^{m+1}), z = sqrt(s) (and (-1)^m... with J for s < 0);
+    F^(m)(s) = I_{m+1}(z) / (2^m z^{m+1}) with z = sqrt(s); for s < 0, (-1/2)^m J_{m+1}(z) / z^{m+1};
     near s = 0 the power series F^(m)(s) = sum_n (n+m)!/n! s^n / (2 4^(n+m) (n+m)! (n+m+1)!).
     """
     s = np.asarray(s, dtype=float)
@@ -74,6 +75,17 @@ class Kernels:
         return float(self.dk[-1])
 
 
+def bessel_kernel(lb: float, theta1: int, X, Y, inverse: bool = False) -> np.ndarray:
+    """Closed-form K (or L if ``inverse``) at points (X, Y), 0 <= Y <= X, for lambda/eps = lb.
+
+    K = -lb p I1(z)/z, L = -lb p J1(z)/z, z = sqrt(lb (x^2 - y^2)), p = x (theta1 = 1) or y.
+    """
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    S = lb * np.clip(X**2 - Y**2, 0.0, None)
+    P = X if theta1 else Y
+    return -lb * P * bessel_ratio(-S if inverse else S)
+
+
 def closed_form_kernels(plant: Plant) -> Kernels:
     """Kernels for constant lambda (Bessel I1 for K, J1 for L), both theta cases."""
     if not plant.lam_is_constant:
@@ -82,10 +94,8 @@ def closed_form_kernels(plant: Plant) -> Kernels:
     x = plant.grid.x
     X, Y = np.meshgrid(x, x, indexing="ij")
     lower = Y <= X + 1e-15
-    S = lb * np.clip(X**2 - Y**2, 0.0, None)
-    P = X if plant.theta1 else Y
-    K = np.where(lower, -lb * P * bessel_ratio(S), 0.0)
-    L = np.where(lower, -lb * P * bessel_ratio(-S), 0.0)
+    K = np.where(lower, bessel_kernel(lb, plant.theta1, X, Y), 0.0)
+    L = np.where(lower, bessel_kernel(lb, plant.theta1, X, Y, inverse=True), 0.0)
     k, dk, d2k = _gain_closed_form(plant, lb, x)
     return Kernels(x, K, L, k, dk, d2k, "closed-form")
 
@@ -194,3 +204,24 @@ def kernels_for(plant: Plant, method: str = "auto") -> Kernels:
     if method == "closed-form" or (method == "auto" and plant.lam_is_constant):
         return closed_form_kernels(plant)
     return numerical_kernels(plant)
+
+
+def inversion_residual(plant: Plant, K: np.ndarray, L: np.ndarray) -> float:
+    """max |L - K - int_y^x L(x,s) K(s,y) ds| over the grid's lower triangle (trapezoid in s).
+
+    The identity is (I + L)(I - K) = I for the transforms (ctbtd), (puoi).
+    """
+    g = plant.grid
+    n, dx = g.nodes, g.dx
+    K, L = np.tril(K), np.tril(L)
+    composed = np.zeros((n, n))
+    for i in range(1, n):
+        # column j: trapezoid over s = j..i of L(x_i, s) K(s, y_j)
+        f = L[i, : i + 1, None] * K[: i + 1, : i + 1]  # (s, j)
+        w = np.full((i + 1, i + 1), dx)
+        w = np.tril(w)  # s >= j
+        w[np.arange(i + 1), np.arange(i + 1)] = dx / 2  # s = j end
+        w[i, :] = dx / 2  # s = i end
+        w[i, i] = 0.0  # zero-length interval
+        composed[i, : i + 1] = np.sum(w * f, axis=0)
+    return float(np.abs(np.tril(L - K - composed)).max())

@@ -1,0 +1,67 @@
+import warnings
+
+import pytest
+
+from pbetc_core import ParameterError, Plant, design_triggers
+from pbetc_core.design import DesignWarning
+from pbetc_core.paper import DERIVED_PAPER
+
+from tests.helpers import paper_design
+
+
+def test_paper_derived_parameters():
+    d = paper_design("p-petc")
+    for key in ("alpha1", "alpha2", "beta1", "beta2", "rho"):
+        assert d.__getattribute__(key) == pytest.approx(DERIVED_PAPER[key], rel=1e-3), key
+    assert d.tau == pytest.approx(0.01, abs=0.001)
+    assert 2 * d.b / d.B == pytest.approx(DERIVED_PAPER["eta"], rel=2e-3)
+    assert d.b_star == min(2 * d.b / d.B, d.eta)
+
+
+def test_paper_example_misses_bs_and_qptya_only_by_rounding(paper_plant):
+    with pytest.warns(DesignWarning) as caught:
+        d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.0383, strategy="p-petc", c=1)
+    names = {c.name for c in d.conditions.values() if not c.ok}
+    assert names == {"Bs", "qptya"}
+    assert all(0 < d.conditions[n].relative < 0.01 for n in names)
+    assert any("(Bs)" in str(w.message) for w in caught)
+
+
+def test_b_and_eta_designed_when_omitted(paper_plant):
+    d = design_triggers(paper_plant, strategy="p-stc", c=0.01)
+    assert set(d.chosen) == {"kappa", "B", "eta"}
+    assert all(c.ok for c in d.conditions.values())
+    assert d.B > d.B_min and d.eta == pytest.approx(2 * d.b / d.B)
+
+
+@pytest.mark.parametrize("kwargs, condition", [
+    (dict(B=3000.0, eta=0.03), r"\(Bs\)"),
+    (dict(B=3308.7, eta=0.05, strategy="p-petc"), r"\(qptya\)"),
+    (dict(B=3308.7, eta=0.0383, h=0.02, strategy="p-petc"), r"\(hjgfs\)"),
+])
+def test_large_violations_are_errors_unless_allowed(paper_plant, kwargs, condition):
+    kwargs = {"kappa": 5.0, "strategy": "p-cetc", **kwargs}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        with pytest.raises(ParameterError, match=condition):
+            design_triggers(paper_plant, **kwargs)
+        design_triggers(paper_plant, allow_violations=True, **kwargs)
+
+
+def test_qptya_not_required_for_regular_petc(paper_plant):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.2, strategy="r-petc", c=0)
+    assert "qptya" not in d.conditions
+
+
+@pytest.mark.parametrize("spec, condition", [
+    (dict(q=1.0), "Assumption 1"),
+    (dict(theta1=1, theta2=1), "theta1"),
+    (dict(eps=-0.1), "eps > 0"),
+    (dict(lam="-0.1"), "lambda"),
+])
+def test_plant_validation_names_the_condition(spec, condition):
+    base = dict(eps=0.1, lam="0.25", q=2.0, theta1=1, theta2=0, nodes=201)
+    with pytest.raises(ParameterError, match=condition):
+        design_triggers(Plant.from_spec(**{**base, **spec}))

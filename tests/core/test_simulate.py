@@ -1,0 +1,114 @@
+import numpy as np
+import pytest
+
+from pbetc_core import STRATEGIES, ProfileFunctionals, make_trigger, simulate
+from pbetc_core.model import PlantModel
+from tests.helpers import VARYING_DT, paper_design, varying_design, varying_u0
+
+C_FOR = {"cetc": 1.0, "petc": 1.0, "stc": 0.01}
+
+
+def _run(strategy, horizon, engine="modal", **kw):
+    family = strategy.split("-")[1]
+    c = 0.0 if strategy.startswith("r-") else C_FOR[family]
+    design = paper_design(strategy, c)
+    x = design.plant.grid.x
+    return simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=strategy, c=c, horizon=horizon, engine=engine, **kw)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_invariants_hold_on_the_paper_example(strategy):
+    res = _run(strategy, 100.0)
+    assert res.invariant_violation_counts == {}, res.invariant_violations
+    assert res.barrier_respected
+    assert res.updates >= 2
+    tr = res.traces
+    assert np.all(tr["m"] > 0) and np.all(tr["V"] <= tr["barrier"] * (1 + 1e-9))
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_invariants_hold_for_varying_lambda_with_dirichlet(strategy, ):
+    c = 0.0 if strategy.startswith("r-") else 1.0
+    design = varying_design(strategy, c)
+    assert design.kernels.method == "numerical"
+    res = simulate(design, varying_u0(design.plant), strategy=strategy, c=c, horizon=30.0, dt=VARYING_DT)
+    assert res.invariant_violation_counts == {}, res.invariant_violations
+    assert res.min_dwell_s >= (design.h if "petc" in strategy else design.tau) - VARYING_DT
+
+
+@pytest.mark.parametrize("family", ["cetc", "petc", "stc"])
+def test_performance_barrier_needs_no_more_updates_than_regular(family):
+    """Lemma 2 / Remark 5, at the same settings on the paper example."""
+    regular = _run(f"r-{family}", 100.0).updates
+    for c in (0.01, 1.0):
+        design = paper_design(f"p-{family}", c)
+        x = design.plant.grid.x
+        performance = simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=f"p-{family}", c=c, horizon=100.0).updates
+        assert performance <= regular, (family, c, performance, regular)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_modal_and_plain_engines_give_the_same_events(strategy):
+    modal, plain = _run(strategy, 10.0, "modal"), _run(strategy, 10.0, "plain")
+    assert modal.updates == plain.updates
+    np.testing.assert_allclose(modal.event_times, plain.event_times, atol=1.01e-3)
+    np.testing.assert_allclose(modal.inputs, plain.inputs, rtol=1e-8, atol=1e-10)
+
+
+def test_modal_propagation_reproduces_the_tridiagonal_solve():
+    design = paper_design()
+    model = PlantModel(design.plant, 0.001)
+    mp = model.modal()
+    x = design.plant.grid.x
+    u = 10 * x**2 * (x - 1) ** 2
+    z = mp.encode(u)
+    for _ in range(50):
+        u = model.step(u, 0.3)
+    zs = mp.fixed_per_input * 0.3
+    z50 = zs + np.exp(mp.log_r * 50) * (z - zs)
+    np.testing.assert_allclose(mp.decode(z50), u, atol=1e-12)
+
+
+def test_sensor_period_limits_where_events_can_happen():
+    res = _run("p-petc", 50.0, sensor_period=0.01)
+    np.testing.assert_allclose(np.round(res.event_times / 0.01) * 0.01, res.event_times, atol=1e-9)
+    assert res.invariant_violation_counts == {}
+
+
+def test_robust_variant_equals_plain_variant_without_disturbance():
+    """With no disturbance W >= 0, so max{0, W} = W (mgwd) and the events coincide."""
+    a = _run("p-cetc", 100.0)
+    b = _run("p-cetc", 100.0, robust=True)
+    np.testing.assert_allclose(a.event_times, b.event_times)
+
+
+def test_robust_trigger_hands_over_to_regular_when_barrier_is_violated():
+    """(mgwd): with W < 0 the robust Gamma has no W term, as R-CETC."""
+    design = paper_design("p-cetc", 1.0)
+    F = ProfileFunctionals(design)
+    x = design.plant.grid.x
+    u = 10 * x**2 * (x - 1) ** 2
+    robust = make_trigger("p-cetc", design, c=1.0, robust=True)
+    robust.start(F(0.0, u))
+    d, m, W = np.array([0.1]), np.array([1e-3]), np.array([-5.0])
+    regular = make_trigger("r-cetc", design)
+    regular.start(F(0.0, u))
+    assert robust.state.gamma_continuous(d, m, W) == pytest.approx(regular.state.gamma_continuous(d, m, W))
+    assert robust.state.gamma_continuous(d, m, -W) < regular.state.gamma_continuous(d, m, -W)
+
+
+def test_trigger_fed_one_sample_at_a_time_matches_block_processing():
+    """The ROS trigger node sees one sample per message: same events as blocks."""
+    design = paper_design("p-cetc", 1.0)
+    F = ProfileFunctionals(design)
+    model = PlantModel(design.plant, 0.001)
+    x = design.plant.grid.x
+    u = 10 * x**2 * (x - 1) ** 2
+    one = make_trigger("p-cetc", design, 1.0)
+    U = one.start(F(0.0, u))
+    for n in range(1, 8001):
+        u = model.step(u, U)
+        one.process(F(n * 0.001, u))
+        U = one.U
+    ref = _run("p-cetc", 8.0, "plain")
+    np.testing.assert_allclose([t for t, _ in one.events], ref.event_times)
