@@ -162,6 +162,7 @@ def cmd_table(args) -> int:
     from .report import format_table, table1
 
     cfg = _config(args)
+    cfg.override(**{"trigger.strategy": "p-petc"}).design(allow_violations=args.allow_design_violations)  # warn once
     progress = Progress()
     rows = table1(cfg, horizon=args.horizon, engine=args.engine, allow_violations=args.allow_design_violations,
                   progress=progress)
