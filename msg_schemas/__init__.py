@@ -1,1 +1,160 @@
-"""msg_schemas: the wire contract of pbetc (topics, message types, QoS, encode/decode)."""
+"""msg_schemas: the wire contract of pbetc (topics, message types, QoS, encode/decode).
+
+Importing this package does not import rclpy or any message package; everything
+ROS-specific is imported lazily by the functions that need it.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+from .codec import (
+    BOUNDARY_FRAME,
+    LEVEL_ERROR,
+    LEVEL_OK,
+    LEVEL_STALE,
+    LEVEL_WARN,
+    PROFILE_ENCODING,
+    PROFILE_FRAME,
+    DecodeError,
+    RateLimitedWarner,
+    StreamChecker,
+    decode_boundary_input,
+    decode_profile,
+    decode_status,
+    encode_boundary_input,
+    encode_profile,
+    encode_status,
+    seconds_to_stamp,
+    stamp_to_nanoseconds,
+    stamp_to_seconds,
+)
+
+# rmw enum values (rmw/types.h), as rosbag2 wrote them up to metadata version 8.
+_HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2}
+_RELIABILITY = {"system_default": 0, "reliable": 1, "best_effort": 2}
+_DURABILITY = {"system_default": 0, "transient_local": 1, "volatile": 2}
+LIVELINESS_AUTOMATIC = 1
+# The 'infinite' duration as rosbag2 readers accept it (translated to RMW_DURATION_INFINITE).
+INFINITE_SEC, INFINITE_NSEC = 2147483647, 4294967295
+
+
+@dataclass(frozen=True)
+class Qos:
+    """QoS as plain values; `reliability`, `history`, `durability` are rmw short names."""
+
+    reliability: str
+    history: str
+    depth: int
+    durability: str
+
+    def __post_init__(self) -> None:
+        if self.reliability not in _RELIABILITY:
+            raise ValueError(f"unknown reliability {self.reliability!r}")
+        if self.history not in _HISTORY:
+            raise ValueError(f"unknown history {self.history!r}")
+        if self.durability not in _DURABILITY:
+            raise ValueError(f"unknown durability {self.durability!r}")
+        if self.depth < 0:
+            raise ValueError("depth must be >= 0")
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract: name, ROS type name ("pkg/msg/Type") and QoS."""
+
+    name: str
+    type_name: str
+    qos: Qos
+
+    def qos_profile(self) -> Any:
+        """The QoS as an `rclpy.qos.QoSProfile` (imports rclpy)."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        return QoSProfile(
+            history=HistoryPolicy[self.qos.history.upper()],
+            depth=self.qos.depth,
+            reliability=ReliabilityPolicy[self.qos.reliability.upper()],
+            durability=DurabilityPolicy[self.qos.durability.upper()],
+        )
+
+    def msg_class(self) -> type:
+        """The generated message class (imports the message package)."""
+        pkg, sub, cls = self.type_name.split("/")
+        return getattr(importlib.import_module(f"{pkg}.{sub}"), cls)
+
+    def offered_qos_yaml(self, names: bool = False) -> str:
+        """rosbag2 `offered_qos_profiles` YAML (one profile) for MCAP channel metadata.
+
+        Integer policies (`names=False`) are what rosbag2 reads from an MCAP file that has no
+        rosbag2 `serialized_metadata` record (it then assumes metadata version 8);
+        `names=True` gives the string form rosbag2 >= 0.25 (Jazzy) itself writes (version 9).
+        """
+        q = self.qos
+
+        def policy(table: dict[str, int], value: str) -> str:
+            return value if names else str(table[value])
+
+        inf = f"\n    sec: {INFINITE_SEC}\n    nsec: {INFINITE_NSEC}"
+        return (
+            f"- history: {policy(_HISTORY, q.history)}\n"
+            f"  depth: {q.depth}\n"
+            f"  reliability: {policy(_RELIABILITY, q.reliability)}\n"
+            f"  durability: {policy(_DURABILITY, q.durability)}\n"
+            f"  deadline:{inf}\n"
+            f"  lifespan:{inf}\n"
+            f"  liveliness: {'automatic' if names else LIVELINESS_AUTOMATIC}\n"
+            f"  liveliness_lease_duration:{inf}\n"
+            f"  avoid_ros_namespace_conventions: false"
+        )
+
+    def schema_text(self) -> str:
+        """The ros2msg schema text rosbag2 stores in MCAP for this topic's type."""
+        from .schema import schema_text
+
+        return schema_text(self.type_name)
+
+
+PROFILE = Topic(
+    "/pbetc/profile", "sensor_msgs/msg/Image", Qos("reliable", "keep_last", 1000, "volatile")
+)
+BOUNDARY_INPUT = Topic(
+    "/pbetc/boundary_input",
+    "geometry_msgs/msg/Vector3Stamped",
+    Qos("reliable", "keep_last", 100, "volatile"),
+)
+CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", Qos("best_effort", "keep_last", 1, "volatile"))
+DIAGNOSTICS = Topic(
+    "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos("reliable", "keep_last", 10, "volatile")
+)
+ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, CLOCK, DIAGNOSTICS)
+
+__all__ = [
+    "ALL_TOPICS",
+    "BOUNDARY_FRAME",
+    "BOUNDARY_INPUT",
+    "CLOCK",
+    "DIAGNOSTICS",
+    "LEVEL_ERROR",
+    "LEVEL_OK",
+    "LEVEL_STALE",
+    "LEVEL_WARN",
+    "PROFILE",
+    "PROFILE_ENCODING",
+    "PROFILE_FRAME",
+    "DecodeError",
+    "Qos",
+    "RateLimitedWarner",
+    "StreamChecker",
+    "Topic",
+    "decode_boundary_input",
+    "decode_profile",
+    "decode_status",
+    "encode_boundary_input",
+    "encode_profile",
+    "encode_status",
+    "seconds_to_stamp",
+    "stamp_to_nanoseconds",
+    "stamp_to_seconds",
+]

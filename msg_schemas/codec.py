@@ -1,0 +1,244 @@
+"""Encode/decode of the pbetc messages; message packages are imported lazily."""
+from __future__ import annotations
+
+import array
+import math
+import time
+from collections import Counter
+from typing import Any, Callable, Mapping, TypeVar
+
+import numpy as np
+
+PROFILE_FRAME = "pbetc_grid"
+PROFILE_ENCODING = "64FC1"
+BOUNDARY_FRAME = "pbetc_boundary_x1"
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE = 0, 1, 2, 3
+_NS = 1_000_000_000
+
+T = TypeVar("T")
+
+
+class DecodeError(ValueError):
+    """A message that violates the contract; `reason` is a short machine tag."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def _split_ns(t: float) -> tuple[int, int]:
+    if not math.isfinite(t):
+        raise ValueError(f"time must be finite, got {t!r}")
+    return divmod(round(t * 1e9), _NS)
+
+
+def seconds_to_stamp(t: float) -> Any:
+    """`builtin_interfaces/Time` for `t` seconds, rounded to the nearest nanosecond."""
+    from builtin_interfaces.msg import Time
+
+    sec, nanosec = _split_ns(t)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def _set_stamp(stamp: Any, t: float) -> None:
+    stamp.sec, stamp.nanosec = _split_ns(t)
+
+
+def stamp_to_nanoseconds(stamp: Any) -> int:
+    """Integer nanoseconds of a `builtin_interfaces/Time`."""
+    return int(stamp.sec) * _NS + int(stamp.nanosec)
+
+
+def stamp_to_seconds(stamp: Any) -> float:
+    """Seconds of a stamp: the float nearest to its exact nanosecond value."""
+    return stamp_to_nanoseconds(stamp) / 1e9
+
+
+def _buffer(data: Any) -> memoryview:
+    try:
+        return memoryview(data)
+    except TypeError:
+        return memoryview(bytes(data))
+
+
+def encode_profile(t: float, u: np.ndarray, msg: Any = None) -> Any:
+    """`sensor_msgs/Image` (1 x N, 64FC1, little-endian) holding u(x_i, t); reuses `msg` if given."""
+    u = np.ascontiguousarray(u, dtype="<f8")
+    if u.ndim != 1 or u.size == 0:
+        raise ValueError(f"profile must be a non-empty 1-D array, got shape {u.shape}")
+    if msg is None:
+        from sensor_msgs.msg import Image
+
+        msg = Image()
+    _set_stamp(msg.header.stamp, t)
+    msg.header.frame_id = PROFILE_FRAME
+    msg.height = 1
+    msg.width = u.size
+    msg.encoding = PROFILE_ENCODING
+    msg.is_bigendian = 0
+    msg.step = 8 * u.size
+    msg.data = array.array("B", u.tobytes())
+    return msg
+
+
+def decode_profile(msg: Any, nodes: int) -> tuple[float, np.ndarray]:
+    """(t, u) from a profile `Image` with `nodes` grid values; raises DecodeError."""
+    if msg.encoding != PROFILE_ENCODING or msg.is_bigendian != 0:
+        raise DecodeError("wrong_encoding", f"{msg.encoding!r}, is_bigendian={msg.is_bigendian}")
+    if msg.header.frame_id != PROFILE_FRAME:
+        raise DecodeError("wrong_frame", repr(msg.header.frame_id))
+    data = _buffer(msg.data)
+    size = data.nbytes
+    if msg.height != 1 or msg.width != nodes or msg.step != 8 * nodes or size != 8 * nodes:
+        raise DecodeError(
+            "wrong_length",
+            f"{msg.height}x{msg.width}, step {msg.step}, {size} bytes; expected 1x{nodes}",
+        )
+    u = np.frombuffer(data, dtype="<f8").astype(np.float64)
+    if not np.isfinite(u).all():
+        raise DecodeError("non_finite", f"{np.count_nonzero(~np.isfinite(u))} values")
+    return stamp_to_seconds(msg.header.stamp), u
+
+
+def encode_boundary_input(t_j: float, U: float, j: int) -> Any:
+    """`geometry_msgs/Vector3Stamped` for event j: stamp t_j, vector (U_j, j, 0)."""
+    from geometry_msgs.msg import Vector3Stamped
+
+    if not math.isfinite(U):
+        raise ValueError(f"U must be finite, got {U!r}")
+    if isinstance(j, bool) or int(j) != j or j < 0:
+        raise ValueError(f"event index must be a non-negative integer, got {j!r}")
+    msg = Vector3Stamped()
+    _set_stamp(msg.header.stamp, t_j)
+    msg.header.frame_id = BOUNDARY_FRAME
+    msg.vector.x = float(U)
+    msg.vector.y = float(j)
+    msg.vector.z = 0.0
+    return msg
+
+
+def decode_boundary_input(msg: Any) -> tuple[float, float, int]:
+    """(t_j, U_j, j) from a boundary-input message; raises DecodeError."""
+    if msg.header.frame_id != BOUNDARY_FRAME:
+        raise DecodeError("wrong_frame", repr(msg.header.frame_id))
+    U, j = float(msg.vector.x), float(msg.vector.y)
+    if not math.isfinite(U):
+        raise DecodeError("non_finite", f"U = {U!r}")
+    if not (math.isfinite(j) and j >= 0 and j == int(j)):
+        raise DecodeError("bad_index", f"j = {j!r}")
+    return stamp_to_seconds(msg.header.stamp), U, int(j)
+
+
+def encode_status(
+    name: str,
+    level: int,
+    message: str,
+    values: Mapping[str, float | int | str],
+    t: float,
+    hardware_id: str = "pbetc",
+) -> Any:
+    """`diagnostic_msgs/DiagnosticArray` with one status; floats are written with repr (exact)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    if level not in (LEVEL_OK, LEVEL_WARN, LEVEL_ERROR, LEVEL_STALE):
+        raise ValueError(f"level must be 0..3, got {level!r}")
+    status = DiagnosticStatus(
+        level=bytes([level]), name=name, message=message, hardware_id=hardware_id
+    )
+    status.values = [KeyValue(key=str(k), value=repr(v) if isinstance(v, float) else str(v))
+                     for k, v in values.items()]
+    out = DiagnosticArray(status=[status])
+    _set_stamp(out.header.stamp, t)
+    return out
+
+
+def _parse_value(text: str) -> float | int | str:
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _level(value: Any) -> int:
+    return value[0] if isinstance(value, (bytes, bytearray)) else int(value)
+
+
+def decode_status(msg: Any) -> dict[str, dict[str, Any]]:
+    """name -> {level, message, hardware_id, values} for every status of a DiagnosticArray."""
+    return {
+        s.name: {
+            "level": _level(s.level),
+            "message": s.message,
+            "hardware_id": s.hardware_id,
+            "values": {kv.key: _parse_value(kv.value) for kv in s.values},
+        }
+        for s in msg.status
+    }
+
+
+class StreamChecker:
+    """Per-stream acceptance: decode, reject time going backwards, count rejections by reason."""
+
+    def __init__(self, strict: bool = False) -> None:
+        self.strict = strict
+        self.last_t: float | None = None
+        self.accepted = 0
+        self.counts: Counter[str] = Counter()
+        self.last_error: DecodeError | None = None
+
+    def check_time(self, t: float) -> None:
+        """Raise DecodeError("time_backwards") if t is before (or, strict, equal to) the last t."""
+        if self.last_t is not None and (t < self.last_t or (self.strict and t == self.last_t)):
+            raise DecodeError("time_backwards", f"t = {t!r} after {self.last_t!r}")
+
+    def accept(self, decode: Callable[..., T], msg: Any, *args: Any) -> T | None:
+        """`decode(msg, *args)` (whose result starts with t), or None if rejected (counted)."""
+        try:
+            result = decode(msg, *args)
+            t = result[0]  # type: ignore[index]
+            self.check_time(t)
+        except DecodeError as err:
+            self.reject(err)
+            return None
+        self.last_t = t
+        self.accepted += 1
+        return result
+
+    def reject(self, err: DecodeError) -> None:
+        """Count a rejection."""
+        self.counts[err.reason] += 1
+        self.last_error = err
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.counts.values())
+
+
+class RateLimitedWarner:
+    """Calls `logger_fn` at most once per `period_s`, reporting how many calls were suppressed."""
+
+    def __init__(
+        self,
+        logger_fn: Callable[[str], Any],
+        period_s: float,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.logger_fn = logger_fn
+        self.period_s = period_s
+        self.clock = clock
+        self.suppressed = 0
+        self._last: float | None = None
+
+    def __call__(self, text: str) -> bool:
+        """Log `text` (with the suppressed count) if the period has passed; True if logged."""
+        now = self.clock()
+        if self._last is not None and now - self._last < self.period_s:
+            self.suppressed += 1
+            return False
+        if self.suppressed:
+            text = f"{text} ({self.suppressed} similar messages suppressed)"
+        self.logger_fn(text)
+        self._last, self.suppressed = now, 0
+        return True
