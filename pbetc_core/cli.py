@@ -189,6 +189,24 @@ def cmd_figures(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    try:
+        from pbetc_ros.demo import demo
+    except ImportError as exc:
+        raise ParameterError(f"the ROS demo needs rclpy (pip install 'pbetc[ros]'): {exc}") from None
+    return demo(args)
+
+
+def cmd_run(args) -> int:
+    try:
+        import importlib
+        module = importlib.import_module(f"pbetc_ros.{args.node}")
+    except ImportError as exc:
+        raise ParameterError(f"the ROS nodes need rclpy (pip install 'pbetc[ros]'): {exc}") from None
+    sys.argv = [f"pbetc_ros/{args.node}", *args.ros_args]
+    return module.main()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pbetc", description="Performance-barrier event-triggered boundary control of reaction-diffusion PDEs.",
@@ -226,6 +244,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
     p.add_argument("--json", metavar="FILE", help="write rows as JSON")
     p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("demo", help="plant, trigger and monitor as ROS 2 processes over DDS (the main job)")
+    p.add_argument("--config", metavar="FILE", help="ROS 2 parameter file (default: pbetc_ros/config/paper_example.yaml)")
+    p.add_argument("--strategy", choices=STRATEGIES, help="trigger (overrides trigger.strategy)")
+    p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight (overrides trigger.c)")
+    p.add_argument("--horizon", type=float, default=60.0, metavar="T", help="simulated seconds (default 60)")
+    p.add_argument("--real-time-factor", type=float, default=2.0, metavar="R",
+                   help="simulated seconds per wall second (default 2)")
+    p.add_argument("--sensor-period", type=float, metavar="S", help="profile period (default dt; h for PETC)")
+    p.add_argument("--compare-regular", action="store_true", help="also run the regular (c = 0) trigger")
+    p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
+    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")
+    p.add_argument("node", choices=("plant", "trigger", "monitor"))
+    p.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args --params-file FILE -p name:=value ...")
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
     common(p, strategy=False)

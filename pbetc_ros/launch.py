@@ -1,0 +1,129 @@
+"""Start pbetc nodes as separate processes on a private ROS domain and stop them cleanly.
+
+There is no ros2 launch in the PyPI wheels, so the demo and the integration
+tests use this: each node is ``python -m pbetc_ros.<node> --ros-args
+--params-file FILE -p ...``, its output in ``<out>/<node>.log``, its counters
+in ``<out>/<node>.json`` at shutdown. Discovery stays on this machine
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the caller's environment says otherwise.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+NODES = ("plant", "trigger", "monitor")
+
+
+def private_domain_id(salt: int = 0) -> int:
+    """A domain id in 101..200 derived from the pid (and ``salt``), away from the default 0."""
+    return 101 + (os.getpid() * 7 + salt) % 100
+
+
+def ros_environment(domain_id: int, log_dir: Path, base: dict | None = None) -> dict:
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["ROS_LOG_DIR"] = str(log_dir)
+    env.setdefault("HOME", str(log_dir))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _param_arg(name: str, value) -> str:
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, (list, tuple)):
+        text = "[" + ",".join(f'"{v}"' if isinstance(v, str) else repr(v) for v in value) + "]"
+    elif isinstance(value, str):
+        text = value if value else '""'
+    else:
+        text = repr(value)
+    return f"{name}:={text}"
+
+
+class NodeProcess:
+    """One node process; ``stop`` sends SIGINT and waits."""
+
+    def __init__(self, name: str, out: Path, env: dict, params_file: str | None, params: dict):
+        self.name, self.out = name, out
+        self.summary_path = out / f"{name}.json"
+        self.log_path = out / f"{name}.log"
+        args = [sys.executable, "-m", f"pbetc_ros.{name}", "--ros-args"]
+        if params_file:
+            args += ["--params-file", str(params_file)]
+        for key, value in {**params, "loop.summary_file": str(self.summary_path)}.items():
+            args += ["-p", _param_arg(key, value)]
+        self.args = args
+        self.log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(args, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 5.0, sig=signal.SIGINT) -> int:
+        """Signal the node and wait; SIGKILL only if it does not exit within ``timeout``."""
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+        return self.proc.returncode
+
+    def summary(self) -> dict:
+        try:
+            return json.loads(self.summary_path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def output(self) -> str:
+        self.log.flush()
+        return self.log_path.read_text(errors="replace")
+
+
+class Graph:
+    """A set of node processes sharing one private domain, parameter file and output folder."""
+
+    def __init__(self, out: Path, params_file: str | None = None, domain_id: int | None = None,
+                 params: dict | None = None):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.domain_id = private_domain_id() if domain_id is None else domain_id
+        self.env = ros_environment(self.domain_id, self.out / "ros_log")
+        self.params_file, self.params = params_file, dict(params or {})
+        self.nodes: dict[str, NodeProcess] = {}
+
+    def start(self, name: str, **params) -> NodeProcess:
+        node = NodeProcess(name, self.out, self.env, self.params_file, {**self.params, **params})
+        self.nodes[name] = node
+        return node
+
+    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+        return {name: node.stop(timeout) for name, node in reversed(list(self.nodes.items()))}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.05, alive=()) -> None:
+    """Poll ``predicate`` until true; TimeoutError naming ``what``; RuntimeError if a node in ``alive`` died."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        for node in alive:
+            if not node.alive():
+                raise RuntimeError(f"{node.name} exited with code {node.proc.returncode} while waiting for {what}:\n"
+                                   + node.output()[-3000:])
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what} within {timeout:g} s")
+        time.sleep(poll)

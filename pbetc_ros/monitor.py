@@ -1,0 +1,187 @@
+"""``monitor`` node: recomputes V, W and the update count from the profile and input streams.
+
+Uses the same pbetc_core code as the trigger (ProfileFunctionals and
+PerformanceState with the one m-integration rule), with the events taken from
+``/pbetc/boundary_input``. A profile sample is processed once the trigger's
+status shows it has handled that sample and every input up to it has arrived,
+so inputs and samples pair up whatever order DDS delivers the two topics in.
+Cross-checks V and W against the trigger's status, WARNs when V exceeds the
+barrier, logs (rate-limited) and publishes its own status on /diagnostics.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from collections import deque
+
+import numpy as np
+from rclpy.node import Node
+
+import msg_schemas as ms
+from pbetc_core.lyapunov import PerformanceState, ProfileFunctionals
+
+from .common import declare_parameters, quiet_design, run_node, sensor_period, write_summary
+
+
+class MonitorNode(Node):
+    def __init__(self):
+        super().__init__("monitor")
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        self.cfg, self.loop = declare_parameters(self)
+        self.log_period = self.declare_parameter(
+            "loop.log_period", 2.0, ParameterDescriptor(description="wall seconds between console lines",
+                                                        read_only=True)).value
+        self.finished = False
+        plant = self.cfg.plant()
+        self.design = quiet_design(self.cfg, plant)
+        self.nodes = plant.grid.nodes
+        self.period = sensor_period(self.cfg, self.loop)
+        self.functionals = ProfileFunctionals(self.design)
+        self.state = PerformanceState(self.design, self.cfg.effective_c, self.cfg["trigger.robust"])
+        self.pending: deque = deque()
+        self.inputs: dict[int, tuple[float, float]] = {}
+        self.input_ns: set[int] = set()
+        self.confirmed_t = -math.inf
+        self.trigger_reported: dict[float, tuple[float, float]] = {}
+        self.processed = 0
+        self.lost = 0
+        self.last_index = -1
+        self.event_times: list[float] = []
+        self.max_rel_V = self.max_rel_W = 0.0
+        self.max_input_diff = 0.0
+        self.compared = 0
+        self.barrier_violations = 0
+        self.V = self.W = float("nan")
+        self.profile_checker = ms.StreamChecker(strict=True)
+        self.input_checker = ms.StreamChecker()
+        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
+        self.info = ms.RateLimitedWarner(self.get_logger().info, self.log_period)
+        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
+                                                ms.DIAGNOSTICS.qos_profile())
+        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
+        self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
+                                 ms.BOUNDARY_INPUT.qos_profile())
+        self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
+                                 ms.DIAGNOSTICS.qos_profile())
+        self.create_timer(self.loop["telemetry_period"], self.publish_status)
+
+    def start(self, executor) -> None:
+        """Nothing to wait for: the plant waits until this node reports it sees the profile."""
+
+    @staticmethod
+    def _key(t: float) -> int:
+        return int(round(t * 1e9))
+
+    def on_profile(self, msg) -> None:
+        got = self.profile_checker.accept(ms.decode_profile, msg, self.nodes)
+        if got is None:
+            self.warn(f"rejected profile sample: {self.profile_checker.last_error}")
+            return
+        t, u = got
+        index = int(round(t / self.period))
+        if self.last_index >= 0 and index > self.last_index + 1:
+            self.lost += index - self.last_index - 1
+        self.last_index = index
+        self.pending.append(self.functionals(t, u))
+        self.drain()
+
+    def on_input(self, msg) -> None:
+        got = self.input_checker.accept(ms.decode_boundary_input, msg)
+        if got is None:
+            self.warn(f"rejected boundary input: {self.input_checker.last_error}")
+            return
+        t_j, U, j = got
+        self.inputs[j] = (t_j, U)
+        self.input_ns.add(self._key(t_j))
+        self.drain()
+
+    def on_status(self, msg) -> None:
+        status = ms.decode_status(msg).get("pbetc/trigger")
+        if status is None:
+            return
+        v = status["values"]
+        t = float(v.get("t", -1.0))
+        if t < 0:
+            return
+        updates = int(v.get("updates", 0))
+        if all(j in self.inputs for j in range(updates)):
+            self.confirmed_t = max(self.confirmed_t, t)
+        self.trigger_reported[self._key(t)] = (float(v["V"]), float(v["W"]))
+        self.drain()
+
+    def drain(self) -> None:
+        """Process every buffered sample whose events are known (see the module docstring)."""
+        st = self.state
+        while self.pending and self.pending[0].t[0] <= self.confirmed_t + 1e-12:
+            s = self.pending.popleft()
+            t = float(s.t[0])
+            if self.processed == 0:
+                st.start(s)
+                update = True
+                m, W = np.array([st.m]), np.array([st.W])
+            else:
+                d, m, W, g = st.advance(s)
+                update = self._key(t) in self.input_ns
+                st.commit(s, 0, m, W, g, update=update)
+            if update:
+                self.event_times.append(t)
+                sent = [U for (tj, U) in self.inputs.values() if self._key(tj) == self._key(t)]
+                if sent:
+                    self.max_input_diff = max(self.max_input_diff, abs(sent[0] - st.U))
+            self.processed += 1
+            self.V, self.W = float(st.lyapunov(s.nw2[0], st.m)), float(st.W)
+            if not st.robust and st.W < -1e-9 * float(st.barrier(t)):
+                self.barrier_violations += 1
+                self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
+            reported = self.trigger_reported.pop(self._key(t), None)
+            if reported is not None:
+                Vt, Wt = reported
+                scale = max(abs(self.V), 1e-300)
+                self.max_rel_V = max(self.max_rel_V, abs(Vt - self.V) / scale)
+                self.max_rel_W = max(self.max_rel_W, abs(Wt - self.W) / scale)
+                self.compared += 1
+            self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.event_times)}")
+
+    def counters(self) -> dict:
+        times = np.asarray(self.event_times)
+        dwell = np.diff(times)
+        return {
+            "node": "monitor", "processed": self.processed, "pending": len(self.pending), "lost_samples": self.lost,
+            "rejected": self.profile_checker.rejected + self.input_checker.rejected,
+            "updates": len(self.event_times), "boundary_input_received": len(self.inputs),
+            "V": self.V, "W": self.W, "t": float(self.state.t) if self.processed else -1.0,
+            "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
+            "min_dwell_s": float(dwell.min()) if dwell.size else float("nan"),
+            "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
+            "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
+            "crosscheck_max_rel_W": self.max_rel_W, "max_input_difference": self.max_input_diff,
+            "profile_publishers": self._count_profile_publishers(),
+            "event_times": times.tolist(),
+        }
+
+    def publish_status(self) -> None:
+        c = self.counters()
+        level = ms.LEVEL_WARN if (self.barrier_violations or self.lost) else ms.LEVEL_OK
+        values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        values["barrier_respected"] = int(c["barrier_respected"])
+        text = "barrier violated" if self.barrier_violations else "ok"
+        self.status_pub.publish(ms.encode_status("pbetc/monitor", level, text, values, max(c["t"], 0.0)))
+
+    def _count_profile_publishers(self) -> int:
+        import rclpy
+
+        if rclpy.ok(context=self.context):
+            self._profile_publishers = self.count_publishers(ms.PROFILE.name)
+        return getattr(self, "_profile_publishers", 0)
+
+    def shutdown(self) -> None:
+        write_summary(self.loop["summary_file"], self.counters())
+
+
+def main(args=None) -> int:
+    return run_node(MonitorNode, "monitor")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

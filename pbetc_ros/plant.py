@@ -1,0 +1,161 @@
+"""``plant`` node: simulates the PDE with pbetc_core and publishes the sampled profile.
+
+Publishes ``/pbetc/profile`` every sensor period and ``/clock`` (simulation
+time), paced by ``loop.real_time_factor``; applies each boundary input from
+its arrival (zero-order hold) and measures the actuation delay (arrival
+simulation time minus the sample time t_j the input was computed from). The
+clock does not start until every peer in ``loop.wait_for`` reports that it
+sees the profile publisher, so no sample is lost at start.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+from rclpy.node import Node
+
+import msg_schemas as ms
+from pbetc_core.model import PlantModel
+
+from .common import declare_parameters, run_node, sensor_period, wait_until, write_summary
+
+
+class PlantNode(Node):
+    def __init__(self):
+        super().__init__("plant")
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        self.cfg, self.loop = declare_parameters(self)
+        self.peers = list(self.declare_parameter(
+            "loop.wait_for", ["trigger"],
+            ParameterDescriptor(description="nodes that must see the profile before the clock starts",
+                                read_only=True)).value)
+        plant = self.cfg.plant()
+        self.model = PlantModel(plant, self.cfg["plant.dt"])
+        self.u = self.cfg.initial_profile(plant)
+        if plant.theta2:
+            self.u[0] = 0.0
+        self.nodes = plant.grid.nodes
+        self.period = sensor_period(self.cfg, self.loop)
+        self.stride = int(round(self.period / self.cfg["plant.dt"]))
+        horizon = self.loop["horizon"]
+        self.last_index = int(math.floor(horizon / self.period + 1e-9)) if horizon > 0 else None
+        self.U = 0.0
+        self.n = -1
+        self.finished = False
+        self.done = False
+        self.inputs_received = 0
+        self.last_input_index = -1
+        self.missed_inputs = 0
+        self.delays: list[float] = []
+        self.peer_ready: set[str] = set()
+        self.checker = ms.StreamChecker()
+        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
+        self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+        self.clock_pub = self.create_publisher(ms.CLOCK.msg_class(), ms.CLOCK.name, ms.CLOCK.qos_profile())
+        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
+                                                ms.DIAGNOSTICS.qos_profile())
+        self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
+                                 ms.BOUNDARY_INPUT.qos_profile())
+        self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
+                                 ms.DIAGNOSTICS.qos_profile())
+        self._profile_msg = ms.PROFILE.msg_class()()
+        self._clock_msg = ms.CLOCK.msg_class()()
+        self.profile_bytes = 0
+        self.create_timer(self.loop["telemetry_period"], self.publish_status)
+
+    def disturbance(self, t: float, u: np.ndarray) -> np.ndarray:
+        """Hook for disturbance studies: returns the profile to continue from (none by default)."""
+        return u
+
+    def on_status(self, msg) -> None:
+        for name, status in ms.decode_status(msg).items():
+            peer = name.rsplit("/", 1)[-1]
+            if peer in self.peers and status["values"].get("profile_publishers", 0) >= 1:
+                self.peer_ready.add(peer)
+
+    def start(self, executor) -> None:
+        timeout = self.loop["match_timeout"]
+        wait_until(self, executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
+                   and self.peer_ready >= set(self.peers), timeout,
+                   f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}")
+        self.get_logger().info(
+            f"peers {', '.join(self.peers)} matched; starting the clock: sensor period {self.period:g} s, "
+            f"real-time factor {self.loop['real_time_factor']:g}, horizon "
+            f"{self.loop['horizon'] or 'unbounded'} s")
+        self.wall0 = time.monotonic()
+        self.publish_sample()
+        # publish every due sample each tick; ticks no faster than 1 kHz keep executor overhead bounded
+        self.create_timer(max(self.period / self.loop["real_time_factor"], 0.001), self.tick)
+
+    def tick(self) -> None:
+        if self.done:
+            return
+        due = int((time.monotonic() - self.wall0) * self.loop["real_time_factor"] / self.period + 1e-9)
+        for _ in range(min(due - self.n, 200)):
+            if self.last_index is not None and self.n >= self.last_index:
+                self.done = True
+                self.get_logger().info(f"horizon reached: {self.n + 1} profile samples sent")
+                self.publish_status()
+                return
+            for _ in range(self.stride):
+                self.u = self.model.step(self.u, self.U)
+            self.publish_sample()
+
+    def publish_sample(self) -> None:
+        self.n += 1
+        t = self.n * self.period
+        self.u = self.disturbance(t, self.u)
+        msg = ms.encode_profile(t, self.u, self._profile_msg)
+        self.profile_pub.publish(msg)
+        self.profile_bytes += len(msg.data)
+        self._clock_msg.clock = msg.header.stamp
+        self.clock_pub.publish(self._clock_msg)
+
+    @property
+    def sim_time(self) -> float:
+        return max(self.n, 0) * self.period
+
+    def on_input(self, msg) -> None:
+        got = self.checker.accept(ms.decode_boundary_input, msg)
+        if got is None:
+            self.warn(f"rejected boundary input: {self.checker.last_error}")
+            return
+        t_j, U, j = got
+        self.U = U
+        self.inputs_received += 1
+        if j != self.last_input_index + 1:
+            self.missed_inputs += max(0, j - self.last_input_index - 1)
+        self.last_input_index = j
+        self.delays.append(self.sim_time - t_j)
+
+    def counters(self) -> dict:
+        d = np.asarray(self.delays) if self.delays else np.full(1, np.inf)
+        return {
+            "node": "plant", "sensor_period": self.period, "real_time_factor": self.loop["real_time_factor"],
+            "horizon_s": self.loop["horizon"], "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
+            "clock_messages_sent": self.n + 1, "boundary_input_received": self.inputs_received,
+            "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
+            "actuation_delay_p50_s": float(np.percentile(d, 50)), "actuation_delay_p99_s": float(np.percentile(d, 99)),
+            "actuation_delay_max_s": float(np.max(d)), "finished": int(self.done), "sim_time": self.sim_time,
+        }
+
+    def publish_status(self) -> None:
+        c = self.counters()
+        level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
+        values = {k: v for k, v in c.items() if isinstance(v, (int, float, bool)) and not isinstance(v, dict)}
+        text = "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers")
+        self.status_pub.publish(ms.encode_status("pbetc/plant", level, text, values, self.sim_time))
+
+    def shutdown(self) -> None:
+        write_summary(self.loop["summary_file"], self.counters())
+
+
+def main(args=None) -> int:
+    return run_node(PlantNode, "plant")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

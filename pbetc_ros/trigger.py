@@ -1,0 +1,130 @@
+"""``trigger`` node: runs a pbetc_core trigger on the profile stream, publishes inputs only at events.
+
+Every accepted profile sample goes to the same trigger object the simulator
+uses (one sample per ``process`` call); an event publishes U_j on
+``/pbetc/boundary_input`` stamped with the sample time t_j. Malformed samples
+are rejected, counted and never produce an input; gaps in the sample
+sequence are counted as lost. Status (V, W, m, updates, dwell) goes to
+``/diagnostics`` every ``loop.telemetry_period`` wall seconds.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from rclpy.node import Node
+
+import msg_schemas as ms
+from pbetc_core.lyapunov import ProfileFunctionals
+from pbetc_core.triggers import make_trigger
+
+from .common import declare_parameters, quiet_design, run_node, sensor_period, write_summary
+
+
+class TriggerNode(Node):
+    def __init__(self):
+        super().__init__("trigger")
+        self.cfg, self.loop = declare_parameters(self)
+        self.finished = False
+        plant = self.cfg.plant()
+        self.design = quiet_design(self.cfg, plant)
+        for name, value in self.design.chosen.items():
+            self.get_logger().info(f"trigger.{name} not given: designed as {value:.6g}")
+        for cond in self.design.conditions.values():
+            if not cond.ok:
+                self.get_logger().warning(f"design condition ({cond.name}) misses by {cond.relative:.3%}: {cond.statement}")
+        self.nodes = plant.grid.nodes
+        self.period = sensor_period(self.cfg, self.loop)
+        self.functionals = ProfileFunctionals(self.design)
+        self.trigger = make_trigger(self.cfg["trigger.strategy"], self.design, self.cfg.effective_c,
+                                    self.cfg["trigger.robust"])
+        self.started = False
+        self.samples = 0
+        self.lost = 0
+        self.last_index = -1
+        self.inputs_sent = 0
+        self.checker = ms.StreamChecker(strict=True)
+        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
+        self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
+                                               ms.BOUNDARY_INPUT.qos_profile())
+        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
+                                                ms.DIAGNOSTICS.qos_profile())
+        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
+        self.create_timer(min(0.1, self.loop["telemetry_period"]), self.publish_status_if_due)
+        self._status_due = 0.0
+        self.get_logger().info(
+            f"{self.trigger.name} c={self.trigger.c:g}: tau={self.design.tau:.5g} s, b*={self.design.b_star:.5g}, "
+            f"sensor period {self.period:g} s")
+
+    def start(self, executor) -> None:
+        """Nothing to wait for: the plant waits until this node reports it sees the profile."""
+
+    def on_profile(self, msg) -> None:
+        got = self.checker.accept(ms.decode_profile, msg, self.nodes)
+        if got is None:
+            self.warn(f"rejected profile sample: {self.checker.last_error}")
+            return
+        t, u = got
+        index = int(round(t / self.period))
+        if self.last_index >= 0 and index > self.last_index + 1:
+            self.lost += index - self.last_index - 1
+        self.last_index = index
+        self.samples += 1
+        s = self.functionals(t, u)
+        if not self.started:
+            self.started = True
+            self.publish_input(t, self.trigger.start(s))
+        elif self.trigger.process(s).event:
+            self.publish_input(t, self.trigger.U)
+
+    def publish_input(self, t: float, U: float) -> None:
+        self.input_pub.publish(ms.encode_boundary_input(t, U, self.trigger.updates - 1))
+        self.inputs_sent += 1
+
+    def counters(self) -> dict:
+        st = self.trigger.state
+        times = np.array([e[0] for e in self.trigger.events])
+        dwell = np.diff(times)
+        started = self.started
+        return {
+            "node": "trigger", "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
+            "profile_publishers": self._count_profile_publishers(),
+            "samples": self.samples, "lost_samples": self.lost, "rejected": self.checker.rejected,
+            "rejected_by_reason": dict(self.checker.counts), "updates": self.trigger.updates,
+            "boundary_input_sent": self.inputs_sent, "t": st.t if started else -1.0,
+            "V": float(st.barrier(st.t) - st.W) if started else float("nan"),
+            "W": float(st.W) if started else float("nan"), "m": float(st.m) if started else float("nan"),
+            "barrier": float(st.barrier(st.t)) if started else float("nan"),
+            "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
+            "min_dwell_s": float(dwell.min()) if dwell.size else float("nan"),
+            "event_times": times.tolist(), "inputs": [e[1] for e in self.trigger.events],
+        }
+
+    def publish_status_if_due(self) -> None:
+        now = self.get_clock().now().nanoseconds * 1e-9  # wall clock (the node does not use /clock)
+        if now < self._status_due:
+            return
+        self._status_due = now + self.loop["telemetry_period"]
+        c = self.counters()
+        values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        level = ms.LEVEL_WARN if (self.lost or self.checker.rejected) else ms.LEVEL_OK
+        text = f"{c['updates']} updates" if self.started else "waiting for profile"
+        self.status_pub.publish(ms.encode_status("pbetc/trigger", level, text, values, max(c["t"], 0.0)))
+
+    def _count_profile_publishers(self) -> int:
+        import rclpy
+
+        if rclpy.ok(context=self.context):
+            self._profile_publishers = self.count_publishers(ms.PROFILE.name)
+        return getattr(self, "_profile_publishers", 0)
+
+    def shutdown(self) -> None:
+        write_summary(self.loop["summary_file"], self.counters())
+
+
+def main(args=None) -> int:
+    return run_node(TriggerNode, "trigger")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
