@@ -50,6 +50,7 @@ class PlantNode(Node):
         self.last_input_index = -1
         self.missed_inputs = 0
         self.delays: list[float] = []
+        self.input_times: list[float] = []
         self.peer_ready: set[str] = set()
         self.checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
@@ -130,6 +131,7 @@ class PlantNode(Node):
             self.missed_inputs += max(0, j - self.last_input_index - 1)
         self.last_input_index = j
         self.delays.append(self.sim_time - t_j)
+        self.input_times.append(t_j)
 
     def counters(self) -> dict:
         d = np.asarray(self.delays) if self.delays else np.full(1, np.inf)
@@ -140,12 +142,13 @@ class PlantNode(Node):
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
             "actuation_delay_p50_s": float(np.percentile(d, 50)), "actuation_delay_p99_s": float(np.percentile(d, 99)),
             "actuation_delay_max_s": float(np.max(d)), "finished": int(self.done), "sim_time": self.sim_time,
+            "input_times": list(self.input_times),
         }
 
     def publish_status(self) -> None:
         c = self.counters()
         level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
-        values = {k: v for k, v in c.items() if isinstance(v, (int, float, bool)) and not isinstance(v, dict)}
+        values = {k: v for k, v in c.items() if isinstance(v, (int, float))}
         text = "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers")
         self.status_pub.publish(ms.encode_status("pbetc/plant", level, text, values, self.sim_time))
 

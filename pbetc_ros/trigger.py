@@ -43,6 +43,7 @@ class TriggerNode(Node):
         self.lost = 0
         self.last_index = -1
         self.inputs_sent = 0
+        self.first_t = self.last_t = None
         self.checker = ms.StreamChecker(strict=True)
         self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
@@ -70,6 +71,9 @@ class TriggerNode(Node):
             self.lost += index - self.last_index - 1
         self.last_index = index
         self.samples += 1
+        if self.first_t is None:
+            self.first_t = t
+        self.last_t = t
         s = self.functionals(t, u)
         if not self.started:
             self.started = True
@@ -89,7 +93,8 @@ class TriggerNode(Node):
         return {
             "node": "trigger", "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
             "profile_publishers": self._count_profile_publishers(),
-            "samples": self.samples, "lost_samples": self.lost, "rejected": self.checker.rejected,
+            "samples": self.samples, "lost_samples": self.lost,
+            "first_sample_t": self.first_t, "last_sample_t": self.last_t, "rejected": self.checker.rejected,
             "rejected_by_reason": dict(self.checker.counts), "updates": self.trigger.updates,
             "boundary_input_sent": self.inputs_sent, "t": st.t if started else -1.0,
             "V": float(st.barrier(st.t) - st.W) if started else float("nan"),

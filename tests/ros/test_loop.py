@@ -1,0 +1,55 @@
+"""The closed loop over DDS: rates, loss accounting, agreement with pbetc simulate, monitor cross-check."""
+import warnings
+
+import numpy as np
+import pytest
+
+from pbetc_core import load_config, simulate
+from pbetc_core.design import DesignWarning
+from pbetc_ros import PAPER_EXAMPLE_YAML
+from pbetc_ros.demo import run_graph, summarize
+
+
+def simulate_like(strategy, c, horizon, sensor_period):
+    cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": c})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DesignWarning)
+        design = cfg.design()
+    return simulate(design, cfg.initial_profile(), strategy=strategy, c=c, horizon=horizon,
+                    sensor_period=sensor_period)
+
+
+@pytest.mark.parametrize("strategy, horizon, rtf, period", [
+    ("p-cetc", 12.0, 2.0, 0.001),
+    ("p-petc", 100.0, 20.0, 0.01),
+])
+def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, period):
+    run = run_graph(tmp_path, str(PAPER_EXAMPLE_YAML), strategy=strategy, c=1.0, horizon=horizon,
+                    real_time_factor=rtf, sensor_period=period, domain_id=domain_id)
+    plant, trig, mon = run["plant"], run["trigger"], run["monitor"]
+    assert run["codes"] == {"plant": 0, "trigger": 0, "monitor": 0}, run["codes"]
+
+    # profile rate in simulation time, counted over the whole window
+    expected = int(round(horizon / period)) + 1
+    assert plant["profile_messages_sent"] == expected
+    rate = (trig["samples"] - 1) / (trig["last_sample_t"] - trig["first_sample_t"])
+    assert rate == pytest.approx(1 / period, rel=0.01)
+    # no sample lost between plant and trigger (stamp accounting), none rejected
+    assert trig["samples"] == expected and trig["lost_samples"] == 0 and trig["rejected"] == 0
+    assert summarize(run, horizon)["lost_samples"] == 0
+
+    # boundary inputs only at events: one message per update, stamped with the event's sample time
+    assert trig["boundary_input_sent"] == trig["updates"] == plant["boundary_input_received"]
+    np.testing.assert_allclose(plant["input_times"], trig["event_times"], atol=1e-9)
+    assert np.allclose(np.round(np.array(trig["event_times"]) / period) * period, trig["event_times"])
+
+    # like for like with the in-process simulator at the same sensor period
+    ref = simulate_like(strategy, 1.0, horizon, period)
+    assert abs(trig["updates"] - ref.updates) <= max(2, 0.1 * ref.updates), (trig["updates"], ref.updates)
+
+    # the monitor's independent V/W agree with the trigger's, and the barrier holds
+    assert mon["updates"] == trig["updates"] and mon["processed"] == expected
+    assert mon["crosscheck_compared"] >= 3
+    assert mon["crosscheck_max_rel_V"] < 1e-9 and mon["crosscheck_max_rel_W"] < 1e-9
+    assert mon["barrier_respected"] and mon["barrier_violations"] == 0
+    assert plant["actuation_delay_p99_s"] < 0.5
