@@ -15,7 +15,7 @@ from .kernels import Kernels, kernels_for
 from .model import Plant
 from .validation import ParameterError, require
 
-__all__ = ["Condition", "TriggerDesign", "design_triggers", "DesignWarning", "ROUNDING_TOLERANCE"]
+__all__ = ["require_assumption1", "Condition", "TriggerDesign", "design_triggers", "DesignWarning", "ROUNDING_TOLERANCE"]
 
 ROUNDING_TOLERANCE = 0.01
 """Relative violation treated as rounding of printed values (warned, not refused)."""
@@ -93,6 +93,14 @@ class TriggerDesign:
         return out
 
 
+def require_assumption1(plant: Plant) -> float:
+    """Assumption 1: q > lambda_max/(2 eps) + theta1/2; returns the margin."""
+    margin = plant.assumption1_margin()
+    require(margin > 0, "Assumption 1: q > lambda_max/(2 eps) + theta1/2",
+            q=plant.q, bound=plant.lam_max / (2 * plant.eps) + plant.theta1 / 2)
+    return margin
+
+
 def _positive(name: str, value) -> float:
     require(value is not None and np.isfinite(value) and value > 0, f"trigger: {name} > 0", **{name: value})
     return float(value)
@@ -123,9 +131,7 @@ def design_triggers(
     """
     family = strategy.split("-")[-1] if "-" in strategy else strategy
     require(family in ("cetc", "petc", "stc"), "trigger: strategy in {r,p}-{cetc,petc,stc}", strategy=strategy)
-    a1 = plant.assumption1_margin()
-    require(a1 > 0, "Assumption 1: q > lambda_max/(2 eps) + theta1/2",
-            q=plant.q, bound=plant.lam_max / (2 * plant.eps) + plant.theta1 / 2)
+    a1 = require_assumption1(plant)
     require(sigma is not None and np.isfinite(sigma) and 0 < sigma < 1, "trigger: sigma in (0, 1) (mdt), (betas)", sigma=sigma)
     gamma = _positive("gamma", gamma)
     m0 = _positive("m0", m0)

@@ -12,10 +12,12 @@ from typing import Callable
 
 import numpy as np
 
+from .validation import ParameterError
+
 __all__ = ["ExpressionError", "compile_expression", "profile_on_grid"]
 
 
-class ExpressionError(ValueError):
+class ExpressionError(ParameterError):
     """An expression is not in the allowed language."""
 
 

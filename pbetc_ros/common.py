@@ -153,7 +153,8 @@ def run_node(factory: Callable[[], object], name: str) -> int:
     except TimeoutError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         code = 3
-    except RCLError:
+    except (RCLError, RuntimeError):
+        # a signal shut the context down in the middle of spin_once (EventsExecutor raises then)
         if rclpy.ok():
             raise
     finally:

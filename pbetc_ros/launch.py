@@ -85,7 +85,8 @@ class NodeProcess:
             return {}
 
     def output(self) -> str:
-        self.log.flush()
+        if not self.log.closed:
+            self.log.flush()
         return self.log_path.read_text(errors="replace")
 
 

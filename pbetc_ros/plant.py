@@ -17,6 +17,7 @@ import numpy as np
 from rclpy.node import Node
 
 import msg_schemas as ms
+from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
 
 from .common import declare_parameters, run_node, sensor_period, wait_until, write_summary
@@ -33,6 +34,7 @@ class PlantNode(Node):
             ParameterDescriptor(description="nodes that must see the profile before the clock starts",
                                 read_only=True)).value)
         plant = self.cfg.plant()
+        require_assumption1(plant)
         self.model = PlantModel(plant, self.cfg["plant.dt"])
         self.u = self.cfg.initial_profile(plant)
         if plant.theta2:
@@ -134,14 +136,15 @@ class PlantNode(Node):
         self.input_times.append(t_j)
 
     def counters(self) -> dict:
-        d = np.asarray(self.delays) if self.delays else np.full(1, np.inf)
+        d = np.asarray(self.delays)
+        delay = (lambda f: float(f(d))) if d.size else (lambda f: None)
         return {
             "node": "plant", "sensor_period": self.period, "real_time_factor": self.loop["real_time_factor"],
             "horizon_s": self.loop["horizon"], "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
             "clock_messages_sent": self.n + 1, "boundary_input_received": self.inputs_received,
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
-            "actuation_delay_p50_s": float(np.percentile(d, 50)), "actuation_delay_p99_s": float(np.percentile(d, 99)),
-            "actuation_delay_max_s": float(np.max(d)), "finished": int(self.done), "sim_time": self.sim_time,
+            "actuation_delay_p50_s": delay(lambda a: np.percentile(a, 50)),
+            "actuation_delay_p99_s": delay(lambda a: np.percentile(a, 99)), "actuation_delay_max_s": delay(np.max), "finished": int(self.done), "sim_time": self.sim_time,
             "input_times": list(self.input_times),
         }
 

@@ -1,0 +1,98 @@
+"""Node behaviour with real processes: bad parameters, malformed messages, signals."""
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+import msg_schemas as ms
+from pbetc_ros import PAPER_EXAMPLE_YAML
+from pbetc_ros.demo import StatusWatcher
+from pbetc_ros.launch import Graph
+
+
+@pytest.mark.parametrize("node, params, needle", [
+    ("trigger", {"trigger.sigma": 1.5}, "sigma in (0, 1)"),
+    ("trigger", {"trigger.B": 3000.0}, "(Bs)"),
+    ("trigger", {"trigger.strategy": "p-petc", "trigger.h": 0.05}, "(hjgfs)"),
+    ("monitor", {"trigger.eta": 0.05, "trigger.strategy": "p-stc"}, "(qptya)"),
+    ("plant", {"plant.q": 1.0}, "Assumption 1"),
+    ("plant", {"plant.lambda": "__import__('os')"}, "function not allowed"),
+    ("plant", {"loop.sensor_period": 0.0015}, "multiple of plant.dt"),
+])
+def test_bad_parameters_exit_nonzero_naming_the_condition(tmp_path, domain_id, node, params, needle):
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id)
+    proc = graph.start(node, **params)
+    code = proc.proc.wait(60)
+    out = proc.output()
+    assert code == 2, out
+    assert needle in out and "Traceback" not in out, out
+
+
+def _wait_status(watcher, name, predicate, timeout, what, nodes):
+    watcher.wait(lambda: predicate(watcher.values(name)), timeout, what, nodes)
+
+
+def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, domain_id):
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2})
+    trigger = graph.start("trigger")
+    watcher = StatusWatcher(domain_id)
+    try:
+        node = watcher.node
+        pub = node.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+        inputs = []
+        node.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
+                                 lambda m: inputs.append(ms.decode_boundary_input(m)), ms.BOUNDARY_INPUT.qos_profile())
+        # both sides matched: we see the trigger's subscription, the trigger reports our publisher
+        _wait_status(watcher, "pbetc/trigger", lambda v: v.get("profile_publishers", 0) >= 1
+                     and pub.get_subscription_count() >= 1, 30, "profile publisher matched on both sides", [trigger])
+        x = np.linspace(0, 1, 201)
+        u = 10 * x**2 * (x - 1) ** 2
+        good = lambda t: ms.encode_profile(t, u * np.exp(-t))
+        nan = ms.encode_profile(0.002, u)
+        nan.data = np.full(201, np.nan).tobytes()
+        short = ms.encode_profile(0.003, u[:150])
+        backwards = ms.encode_profile(0.0005, u)
+        for msg in (good(0.0), good(0.001), nan, short, good(0.002), backwards, good(0.003), good(0.004)):
+            pub.publish(msg)
+        _wait_status(watcher, "pbetc/trigger", lambda v: v.get("samples", 0) + v.get("rejected", 0) >= 8, 30,
+                     "the trigger to account for all 8 messages", [trigger])
+        v = watcher.values("pbetc/trigger")
+        assert v["samples"] == 5 and v["rejected"] == 3
+        assert watcher.latest["pbetc/trigger"]["level"] == ms.LEVEL_WARN
+        assert trigger.alive()
+        watcher.wait(lambda: len(inputs) >= 1, 10, "the t = 0 boundary input", [trigger])
+        assert all(t in (0.0, 0.001, 0.002, 0.003, 0.004) for t, _, _ in inputs)
+    finally:
+        watcher.close()
+        code = trigger.stop()
+    assert code == 0
+    summary = trigger.summary()
+    assert summary["rejected_by_reason"] == {"non_finite": 1, "wrong_length": 1, "time_backwards": 1}
+    assert "rejected profile sample" in trigger.output()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_every_node_cleanly(tmp_path, domain_id, sig):
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2})
+    nodes = [graph.start("monitor"), graph.start("trigger"),
+             graph.start("plant", **{"loop.wait_for": ["trigger", "monitor"]})]
+    watcher = StatusWatcher(domain_id)
+    try:
+        watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 200, 60,
+                     "the loop to run", nodes)
+    finally:
+        watcher.close()
+    for node in nodes:
+        t0 = time.monotonic()
+        node.proc.send_signal(sig)
+        code = node.proc.wait(10)
+        elapsed = time.monotonic() - t0
+        out = node.output()
+        assert code == 0 and elapsed < 5.0, (node.name, code, elapsed, out[-2000:])
+        assert "Traceback" not in out, out
+        assert node.summary()["node"] == node.name  # counters written on the way out
+        with pytest.raises(ProcessLookupError):
+            os.killpg(node.proc.pid, 0)  # no process left in the node's group
+        node.stop()
