@@ -1,5 +1,5 @@
 # Two entry points for a fresh machine; both bootstrap .venv themselves.
-#   make run    the main job
+#   make run    the main job (the ROS 2 demo on the paper example)
 #   make test   the test suite (what CI runs)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/pbetc table
+	$(VENV)/bin/pbetc demo --out demo-out --compare-regular
 
 test: $(STAMP)
 	$(PY) -m pytest tests

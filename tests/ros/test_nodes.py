@@ -22,10 +22,10 @@ from pbetc_ros.launch import Graph
     ("plant", {"loop.sensor_period": 0.0015}, "multiple of plant.dt"),
 ])
 def test_bad_parameters_exit_nonzero_naming_the_condition(tmp_path, domain_id, node, params, needle):
-    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id)
-    proc = graph.start(node, **params)
-    code = proc.proc.wait(60)
-    out = proc.output()
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id) as graph:
+        proc = graph.start(node, **params)
+        code = proc.proc.wait(60)
+        out = proc.output()
     assert code == 2, out
     assert needle in out and "Traceback" not in out, out
 
@@ -75,15 +75,19 @@ def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_stops_every_node_cleanly(tmp_path, domain_id, sig):
-    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2})
-    nodes = [graph.start("monitor"), graph.start("trigger"),
-             graph.start("plant", **{"loop.wait_for": ["trigger", "monitor"]})]
-    watcher = StatusWatcher(domain_id)
-    try:
-        watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 200, 60,
-                     "the loop to run", nodes)
-    finally:
-        watcher.close()
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2}) as graph:
+        nodes = [graph.start("monitor"), graph.start("trigger"),
+                 graph.start("plant", **{"loop.wait_for": ["trigger", "monitor"]})]
+        watcher = StatusWatcher(domain_id)
+        try:
+            watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 200, 60,
+                         "the loop to run", nodes)
+        finally:
+            watcher.close()
+        _signal_each(nodes, sig)
+
+
+def _signal_each(nodes, sig):
     for node in nodes:
         t0 = time.monotonic()
         node.proc.send_signal(sig)

@@ -67,7 +67,7 @@ def test_colcon_executable_runs_like_ros2_run(colcon_install, tmp_path):
 
 def test_pip_install_lays_down_the_same_layout(tmp_path):
     prefix = tmp_path / "prefix"
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--ignore-installed",
                            "--prefix", str(prefix), str(ROOT)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "pbetc_ros").is_file()
