@@ -165,3 +165,35 @@ class PerformanceState:
             self.g_prev = tuple(float(v[0]) for v in self.forcing(s[index], np.zeros(1)))
         else:
             self.g_prev = (float(g[0][index]), float(g[1][index]))
+
+
+class PerformanceTracker:
+    """V, W and m along samples whose update instants are known (the monitor, offline bag analysis).
+
+    Mirrors a trigger without deciding events: ``observe(s, update)`` integrates m
+    to the sample and applies an input update there if ``update``.
+    """
+
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+        self.state = PerformanceState(design, c, robust)
+        self.samples = 0
+        self.event_times: list[float] = []
+
+    def observe(self, s: Samples, update: bool) -> tuple[float, float, float]:
+        """One sample (length-1 ``s``); the first sample is always an update (t = 0). Returns (V, W, m)."""
+        st = self.state
+        if self.samples == 0:
+            st.start(s)
+            update = True
+        else:
+            _, m, W, g = st.advance(s)
+            st.commit(s, 0, m, W, g, update=update)
+        self.samples += 1
+        if update:
+            self.event_times.append(float(s.t[0]))
+        return float(st.lyapunov(s.nw2[0], st.m)), float(st.W), float(st.m)
+
+    def barrier_violated(self) -> bool:
+        """W < 0 beyond rounding at the last sample (only meaningful for the non-robust variants)."""
+        st = self.state
+        return st.W < -1e-9 * float(st.barrier(st.t))

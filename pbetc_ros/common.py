@@ -22,6 +22,7 @@ LOOP_DEFAULTS = {
     "loop.sensor_period": (0.0, "seconds of simulation time between profile samples; 0: dt (h for PETC)"),
     "loop.real_time_factor": (1.0, "simulated seconds per wall-clock second"),
     "loop.horizon": (0.0, "simulated seconds to run (0: until stopped)"),
+    "loop.clock_period": (0.01, "seconds of simulation time between /clock messages (a multiple of the sensor period)"),
     "loop.telemetry_period": (0.5, "wall seconds between status messages on /diagnostics"),
     "loop.summary_file": ("", "write this node's counters as JSON here at shutdown"),
     "loop.match_timeout": (30.0, "wall seconds to wait for the peers' subscriptions before giving up"),
@@ -91,6 +92,20 @@ def sensor_period(cfg: Config, loop: dict) -> float:
     return period
 
 
+class CpuMeter:
+    """CPU seconds of this process since ``mark()`` (the first sample), not counting start-up."""
+
+    def __init__(self):
+        self.start = None
+
+    def mark(self) -> None:
+        if self.start is None:
+            self.start = time.process_time()
+
+    def seconds(self) -> float:
+        return time.process_time() - self.start if self.start is not None else 0.0
+
+
 def write_summary(path: str, payload: dict) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -108,21 +123,23 @@ def wait_until(node, executor, predicate: Callable[[], bool], timeout: float, wh
         executor.spin_once(timeout_sec=0.05)
 
 
-def make_executor():
+def make_executor(events: bool = True):
     """EventsExecutor where rclpy has it (several times the default executor's throughput here).
 
     Only ``spin_once`` is used: in these wheels ``EventsExecutor.spin()`` runs no
     callbacks and ignores signals.
     """
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    except ImportError:  # pragma: no cover
-        from rclpy.executors import SingleThreadedExecutor
-        return SingleThreadedExecutor()
+    if events:
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:  # pragma: no cover
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
 
 
-def run_node(factory: Callable[[], object], name: str) -> int:
+def run_node(factory: Callable[[], object], name: str, events_executor: bool = True) -> int:
     """Start a node built by ``factory``, spin until SIGINT/SIGTERM or the node finishes; exit code.
 
     Parameter errors are printed as ``<name>: error: violated: ...`` and give exit code 2.
@@ -137,7 +154,7 @@ def run_node(factory: Callable[[], object], name: str) -> int:
 
     rclpy.init(args=sys.argv)
     node = None
-    executor = make_executor()
+    executor = make_executor(events_executor)
     code = 0
     try:
         node = factory()

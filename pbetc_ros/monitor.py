@@ -1,7 +1,7 @@
 """``monitor`` node: recomputes V, W and the update count from the profile and input streams.
 
 Uses the same pbetc_core code as the trigger (ProfileFunctionals and
-PerformanceState with the one m-integration rule), with the events taken from
+PerformanceTracker with the one m-integration rule), with the events taken from
 ``/pbetc/boundary_input``. A profile sample is processed once the trigger's
 status shows it has handled that sample and every input up to it has arrived,
 so inputs and samples pair up whatever order DDS delivers the two topics in.
@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from collections import deque
 
 import numpy as np
 from rclpy.node import Node
 
 import msg_schemas as ms
-from pbetc_core.lyapunov import PerformanceState, ProfileFunctionals
+from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
 
-from .common import declare_parameters, quiet_design, run_node, sensor_period, write_summary
+from .common import CpuMeter, declare_parameters, quiet_design, run_node, sensor_period, write_summary
 
 
 class MonitorNode(Node):
@@ -29,6 +30,7 @@ class MonitorNode(Node):
         from rcl_interfaces.msg import ParameterDescriptor
 
         self.cfg, self.loop = declare_parameters(self)
+        self.cpu = CpuMeter()
         self.log_period = self.declare_parameter(
             "loop.log_period", 2.0, ParameterDescriptor(description="wall seconds between console lines",
                                                         read_only=True)).value
@@ -38,7 +40,8 @@ class MonitorNode(Node):
         self.nodes = plant.grid.nodes
         self.period = sensor_period(self.cfg, self.loop)
         self.functionals = ProfileFunctionals(self.design)
-        self.state = PerformanceState(self.design, self.cfg.effective_c, self.cfg["trigger.robust"])
+        self.tracker = PerformanceTracker(self.design, self.cfg.effective_c, self.cfg["trigger.robust"])
+        self.state = self.tracker.state
         self.pending: deque = deque()
         self.inputs: dict[int, tuple[float, float]] = {}
         self.input_ns: set[int] = set()
@@ -47,7 +50,6 @@ class MonitorNode(Node):
         self.processed = 0
         self.lost = 0
         self.last_index = -1
-        self.event_times: list[float] = []
         self.max_rel_V = self.max_rel_W = 0.0
         self.max_input_diff = 0.0
         self.compared = 0
@@ -55,8 +57,8 @@ class MonitorNode(Node):
         self.V = self.W = float("nan")
         self.profile_checker = ms.StreamChecker(strict=True)
         self.input_checker = ms.StreamChecker()
-        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
-        self.info = ms.RateLimitedWarner(self.get_logger().info, self.log_period)
+        self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
+        self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
                                                 ms.DIAGNOSTICS.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
@@ -79,6 +81,7 @@ class MonitorNode(Node):
             self.warn(f"rejected profile sample: {self.profile_checker.last_error}")
             return
         t, u = got
+        self.cpu.mark()
         index = int(round(t / self.period))
         if self.last_index >= 0 and index > self.last_index + 1:
             self.lost += index - self.last_index - 1
@@ -116,22 +119,14 @@ class MonitorNode(Node):
         while self.pending and self.pending[0].t[0] <= self.confirmed_t + 1e-12:
             s = self.pending.popleft()
             t = float(s.t[0])
-            if self.processed == 0:
-                st.start(s)
-                update = True
-                m, W = np.array([st.m]), np.array([st.W])
-            else:
-                d, m, W, g = st.advance(s)
-                update = self._key(t) in self.input_ns
-                st.commit(s, 0, m, W, g, update=update)
-            if update:
-                self.event_times.append(t)
+            update = self._key(t) in self.input_ns
+            self.V, self.W, _ = self.tracker.observe(s, update)
+            if update or self.processed == 0:
                 sent = [U for (tj, U) in self.inputs.values() if self._key(tj) == self._key(t)]
                 if sent:
                     self.max_input_diff = max(self.max_input_diff, abs(sent[0] - st.U))
             self.processed += 1
-            self.V, self.W = float(st.lyapunov(s.nw2[0], st.m)), float(st.W)
-            if not st.robust and st.W < -1e-9 * float(st.barrier(t)):
+            if not st.robust and self.tracker.barrier_violated():
                 self.barrier_violations += 1
                 self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
             reported = self.trigger_reported.pop(self._key(t), None)
@@ -141,15 +136,15 @@ class MonitorNode(Node):
                 self.max_rel_V = max(self.max_rel_V, abs(Vt - self.V) / scale)
                 self.max_rel_W = max(self.max_rel_W, abs(Wt - self.W) / scale)
                 self.compared += 1
-            self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.event_times)}")
+            self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.tracker.event_times)}")
 
     def counters(self) -> dict:
-        times = np.asarray(self.event_times)
+        times = np.asarray(self.tracker.event_times)
         dwell = np.diff(times)
         return {
-            "node": "monitor", "processed": self.processed, "pending": len(self.pending), "lost_samples": self.lost,
+            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending), "lost_samples": self.lost,
             "rejected": self.profile_checker.rejected + self.input_checker.rejected,
-            "updates": len(self.event_times), "boundary_input_received": len(self.inputs),
+            "updates": len(self.tracker.event_times), "boundary_input_received": len(self.inputs),
             "V": self.V, "W": self.W, "t": float(self.state.t) if self.processed else -1.0,
             "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
             "min_dwell_s": float(dwell.min()) if dwell.size else float("nan"),

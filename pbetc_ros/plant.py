@@ -1,7 +1,7 @@
 """``plant`` node: simulates the PDE with pbetc_core and publishes the sampled profile.
 
 Publishes ``/pbetc/profile`` every sensor period and ``/clock`` (simulation
-time), paced by ``loop.real_time_factor``; applies each boundary input from
+time) every ``loop.clock_period``, paced by ``loop.real_time_factor``; applies each boundary input from
 its arrival (zero-order hold) and measures the actuation delay (arrival
 simulation time minus the sample time t_j the input was computed from). The
 clock does not start until every peer in ``loop.wait_for`` reports that it
@@ -20,7 +20,7 @@ import msg_schemas as ms
 from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
 
-from .common import declare_parameters, run_node, sensor_period, wait_until, write_summary
+from .common import CpuMeter, declare_parameters, run_node, sensor_period, wait_until, write_summary
 
 
 class PlantNode(Node):
@@ -29,6 +29,7 @@ class PlantNode(Node):
         from rcl_interfaces.msg import ParameterDescriptor
 
         self.cfg, self.loop = declare_parameters(self)
+        self.cpu = CpuMeter()
         self.peers = list(self.declare_parameter(
             "loop.wait_for", ["trigger"],
             ParameterDescriptor(description="nodes that must see the profile before the clock starts",
@@ -42,6 +43,8 @@ class PlantNode(Node):
         self.nodes = plant.grid.nodes
         self.period = sensor_period(self.cfg, self.loop)
         self.stride = int(round(self.period / self.cfg["plant.dt"]))
+        self.clock_every = max(1, int(round(self.loop["clock_period"] / self.period)))
+        self.clock_sent = 0
         horizon = self.loop["horizon"]
         self.last_index = int(math.floor(horizon / self.period + 1e-9)) if horizon > 0 else None
         self.U = 0.0
@@ -55,7 +58,7 @@ class PlantNode(Node):
         self.input_times: list[float] = []
         self.peer_ready: set[str] = set()
         self.checker = ms.StreamChecker()
-        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
+        self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
         self.clock_pub = self.create_publisher(ms.CLOCK.msg_class(), ms.CLOCK.name, ms.CLOCK.qos_profile())
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
@@ -108,14 +111,17 @@ class PlantNode(Node):
             self.publish_sample()
 
     def publish_sample(self) -> None:
+        self.cpu.mark()
         self.n += 1
         t = self.n * self.period
         self.u = self.disturbance(t, self.u)
         msg = ms.encode_profile(t, self.u, self._profile_msg)
         self.profile_pub.publish(msg)
         self.profile_bytes += len(msg.data)
-        self._clock_msg.clock = msg.header.stamp
-        self.clock_pub.publish(self._clock_msg)
+        if self.n % self.clock_every == 0:
+            self._clock_msg.clock = msg.header.stamp
+            self.clock_pub.publish(self._clock_msg)
+            self.clock_sent += 1
 
     @property
     def sim_time(self) -> float:
@@ -139,9 +145,9 @@ class PlantNode(Node):
         d = np.asarray(self.delays)
         delay = (lambda f: float(f(d))) if d.size else (lambda f: None)
         return {
-            "node": "plant", "sensor_period": self.period, "real_time_factor": self.loop["real_time_factor"],
+            "node": "plant", "cpu_s": self.cpu.seconds(), "sensor_period": self.period, "real_time_factor": self.loop["real_time_factor"],
             "horizon_s": self.loop["horizon"], "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
-            "clock_messages_sent": self.n + 1, "boundary_input_received": self.inputs_received,
+            "clock_messages_sent": self.clock_sent, "boundary_input_received": self.inputs_received,
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
             "actuation_delay_p50_s": delay(lambda a: np.percentile(a, 50)),
             "actuation_delay_p99_s": delay(lambda a: np.percentile(a, 99)), "actuation_delay_max_s": delay(np.max), "finished": int(self.done), "sim_time": self.sim_time,

@@ -10,6 +10,7 @@ sequence are counted as lost. Status (V, W, m, updates, dwell) goes to
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 from rclpy.node import Node
@@ -18,13 +19,14 @@ import msg_schemas as ms
 from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.triggers import make_trigger
 
-from .common import declare_parameters, quiet_design, run_node, sensor_period, write_summary
+from .common import CpuMeter, declare_parameters, quiet_design, run_node, sensor_period, write_summary
 
 
 class TriggerNode(Node):
     def __init__(self):
         super().__init__("trigger")
         self.cfg, self.loop = declare_parameters(self)
+        self.cpu = CpuMeter()
         self.finished = False
         plant = self.cfg.plant()
         self.design = quiet_design(self.cfg, plant)
@@ -45,7 +47,7 @@ class TriggerNode(Node):
         self.inputs_sent = 0
         self.first_t = self.last_t = None
         self.checker = ms.StreamChecker(strict=True)
-        self.warn = ms.RateLimitedWarner(self.get_logger().warning, 2.0)
+        self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
@@ -66,6 +68,7 @@ class TriggerNode(Node):
             self.warn(f"rejected profile sample: {self.checker.last_error}")
             return
         t, u = got
+        self.cpu.mark()
         index = int(round(t / self.period))
         if self.last_index >= 0 and index > self.last_index + 1:
             self.lost += index - self.last_index - 1
@@ -91,7 +94,7 @@ class TriggerNode(Node):
         dwell = np.diff(times)
         started = self.started
         return {
-            "node": "trigger", "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
+            "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
             "profile_publishers": self._count_profile_publishers(),
             "samples": self.samples, "lost_samples": self.lost,
             "first_sample_t": self.first_t, "last_sample_t": self.last_t, "rejected": self.checker.rejected,

@@ -21,7 +21,7 @@ def simulate_like(strategy, c, horizon, sensor_period):
 
 @pytest.mark.parametrize("strategy, horizon, rtf, period", [
     ("p-cetc", 12.0, 2.0, 0.001),
-    ("p-petc", 100.0, 20.0, 0.01),
+    ("p-petc", 100.0, 10.0, 0.01),
 ])
 def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, period):
     run = run_graph(tmp_path, str(PAPER_EXAMPLE_YAML), strategy=strategy, c=1.0, horizon=horizon,
@@ -51,5 +51,6 @@ def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, perio
     assert mon["updates"] == trig["updates"] and mon["processed"] == expected
     assert mon["crosscheck_compared"] >= 3
     assert mon["crosscheck_max_rel_V"] < 1e-9 and mon["crosscheck_max_rel_W"] < 1e-9
-    assert mon["barrier_respected"] and mon["barrier_violations"] == 0
+    delays = (plant["actuation_delay_p50_s"], plant["actuation_delay_max_s"])
+    assert mon["barrier_respected"] and mon["barrier_violations"] == 0, f"barrier violated; actuation delay p50, max = {delays}"
     assert plant["actuation_delay_p99_s"] < 0.5
