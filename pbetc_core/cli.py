@@ -16,6 +16,8 @@ from .triggers import STRATEGIES
 from .validation import ParameterError
 
 EPILOG = """examples:
+  pbetc demo                           the ROS 2 loop (plant, trigger, monitor, recorder) on the paper's example
+  pbetc analyze DIR/bag --plot figs    communication and V/W from a recorded bag
   pbetc design                         derived parameters of the paper's example
   pbetc simulate --strategy p-cetc     P-CETC on the paper's example, 500 s
   pbetc table                          the paper's Table 1 beside the paper's values
@@ -207,6 +209,68 @@ def cmd_run(args) -> int:
     return module.main()
 
 
+def _bag_module():
+    try:
+        from pbetc_ros import bag
+    except ImportError as exc:
+        raise ParameterError(f"bag tools need the ROS extras (pip install 'pbetc[ros]'): {exc}") from None
+    return bag
+
+
+def cmd_analyze(args) -> int:
+    bag = _bag_module()
+    try:
+        result = bag.analyze_bag(args.bag)
+        plots = bag.plot_analysis(result, Path(args.plot)) if args.plot else []
+    except bag.BagError as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        _write_json(args.json, _finite(result))
+    print(f"bag {args.bag}: {result.get('horizon_s') or 0:g} s of simulation time, sensor period "
+          f"{result.get('sensor_period_s') or float('nan'):g} s")
+    for name, t in result["topics"].items():
+        rate = t.get("rate_hz")
+        rate_text = f"{rate:10.3f} Hz" if isinstance(rate, float) and math.isfinite(rate) else " " * 13
+        print(f"  {name:24s} {t['count']:8d} msgs {rate_text} (sim)  {t['bytes']:12d} bytes")
+    num = lambda key, fmt: format(result[key], fmt) if isinstance(result.get(key), (int, float)) else "n/a"
+    print(f"  updates {result['updates']}   dwell min/mean/max {num('min_dwell_s', '.4f')} / "
+          f"{num('avg_dwell_s', '.4f')} / {num('max_dwell_s', '.4f')} s")
+    print(f"  reduction factor {num('reduction_factor', '.1f')}x against a periodic controller at the sensor rate")
+    held = result.get("barrier_respected")
+    print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
+          + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+    for p in plots:
+        print(f"  wrote {p}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    bag = _bag_module()
+    from pbetc_ros.replay import replay
+    try:
+        sent = replay(args.bag, rate=args.rate, topics=args.topics, wait_for=args.wait_for)
+    except (bag.BagError, TimeoutError) as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+    for topic, n in sent.items():
+        print(f"  {topic:24s} {n:8d} messages")
+    return 0
+
+
+def cmd_bag_repair(args) -> int:
+    bag = _bag_module()
+    try:
+        report = bag.repair_bag(args.bag, Path(args.out) if args.out else None)
+    except bag.BagError as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(_finite(report), indent=2, default=str))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pbetc", description="Performance-barrier event-triggered boundary control of reaction-diffusion PDEs.",
@@ -254,14 +318,39 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per wall second (default 2)")
     p.add_argument("--sensor-period", type=float, metavar="S", help="profile period (default dt; h for PETC)")
     p.add_argument("--compare-regular", action="store_true", help="also run the regular (c = 0) trigger")
+    p.add_argument("--no-record", action="store_true", help="do not record the traffic to DIR/bag")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="bag chunk compression")
+    p.add_argument("--profile-every", type=int, default=1, metavar="N",
+                   help="record every N-th profile message (default 1: all)")
     p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")
-    p.add_argument("node", choices=("plant", "trigger", "monitor"))
+    p.add_argument("node", choices=("plant", "trigger", "monitor", "recorder"))
     p.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args --params-file FILE -p name:=value ...")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("analyze", help="communication, dwell times and V/W from a recorded bag (no ROS graph)")
+    p.add_argument("bag", metavar="BAG", help="bag folder (or its .mcap file)")
+    p.add_argument("--json", metavar="FILE", help="write the analysis as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write V vs barrier, ||u||, dwell times and updates as PNGs")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("replay", help="republish a bag with its original timing and QoS (like ros2 bag play)")
+    p.add_argument("bag", metavar="BAG")
+    p.add_argument("--rate", type=float, default=1.0, metavar="R", help="speed factor (default 1)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    p.add_argument("--wait-for", nargs="*", default=[], metavar="NODE",
+                   help="wait until these pbetc nodes see the replayed profile before starting")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("bag", help="bag maintenance")
+    bag_sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+    q = bag_sub.add_parser("repair", help="recover every complete chunk of a bag whose recorder was killed")
+    q.add_argument("bag", metavar="BAG")
+    q.add_argument("--out", metavar="DIR", help="write the repaired bag here (default: repair in place)")
+    q.set_defaults(func=cmd_bag_repair)
 
     p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
     common(p, strategy=False)

@@ -106,6 +106,26 @@ class CpuMeter:
         return time.process_time() - self.start if self.start is not None else 0.0
 
 
+def profile_publishers(node) -> int:
+    """Publishers of the profile this node sees (the peers' half of the start handshake).
+
+    The last count is kept, so counters still work while the context shuts down.
+    """
+    import rclpy
+
+    import msg_schemas as ms
+
+    if rclpy.ok(context=node.context):
+        node._pbetc_profile_publishers = node.count_publishers(ms.PROFILE.name)
+    return getattr(node, "_pbetc_profile_publishers", 0)
+
+
+def ready_peers(statuses: dict, wanted) -> set[str]:
+    """Names in ``wanted`` whose decoded /diagnostics status says they see the profile publisher."""
+    return {name.rsplit("/", 1)[-1] for name, status in statuses.items()
+            if name.rsplit("/", 1)[-1] in wanted and status["values"].get("profile_publishers", 0) >= 1}
+
+
 def write_summary(path: str, payload: dict) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -67,8 +67,12 @@ class StatusWatcher:
 
 def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, horizon: float,
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
-              progress=None, extra: dict | None = None) -> dict:
-    """Run one closed loop over DDS and return the per-node summaries and exit codes."""
+              progress=None, extra: dict | None = None, record: bool = False, compression: str = "zstd",
+              profile_every: int = 1) -> dict:
+    """Run one closed loop over DDS and return the per-node summaries and exit codes.
+
+    ``record``: a recorder node writes every topic to ``out/bag`` (started first, stopped last).
+    """
     params = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
               "loop.real_time_factor": float(real_time_factor)}
     if c is not None:
@@ -79,10 +83,17 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params)
     watcher = StatusWatcher(graph.domain_id)
     try:
+        peers = ["trigger", "monitor"]
+        recorder = None
+        if record:
+            recorder = graph.start("recorder", **{"record.output": str(Path(out) / "bag"),
+                                                  "record.compression": compression,
+                                                  "record.profile_every": int(profile_every)})
+            peers.append("recorder")
         monitor = graph.start("monitor")
         trigger = graph.start("trigger")
-        plant = graph.start("plant", **{"loop.wait_for": ["trigger", "monitor"]})
-        nodes = (monitor, trigger, plant)
+        plant = graph.start("plant", **{"loop.wait_for": peers})
+        nodes = (monitor, trigger, plant) + ((recorder,) if recorder else ())
         watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 0, 60.0,
                      "the plant to start (discovery of trigger and monitor)", nodes)
         t0 = time.monotonic()
@@ -100,7 +111,12 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         def caught_up():
             tv, mv = watcher.values("pbetc/trigger"), watcher.values("pbetc/monitor")
             seen = tv.get("samples", 0) + tv.get("lost_samples", 0) + tv.get("rejected", 0)
-            return seen >= sent and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
+            done = seen >= sent and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
+            if recorder is not None:
+                rv = watcher.values("pbetc/recorder")
+                done = done and rv.get("received/pbetc/profile", 0) >= sent and \
+                    rv.get("received/pbetc/boundary_input", 0) >= tv.get("boundary_input_sent", 0)
+            return done
 
         try:
             watcher.wait(caught_up, 30.0, "the trigger and monitor to process every sample", nodes)
@@ -110,8 +126,11 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     finally:
         watcher.close()
         codes = graph.stop()
-    return {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id,
-            **{name: node.summary() for name, node in graph.nodes.items()}}
+    result = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id,
+              **{name: node.summary() for name, node in graph.nodes.items()}}
+    if record:
+        result["bag"] = str(Path(out) / "bag")
+    return result
 
 
 def _message_sizes() -> dict:
@@ -128,7 +147,10 @@ def _message_sizes() -> dict:
 
 
 def summarize(run: dict, horizon: float) -> dict:
+    """The demo summary; with a bag, every communication figure comes from the bag."""
     p, t, m = run.get("plant", {}), run.get("trigger", {}), run.get("monitor", {})
+    if run.get("bag"):
+        return _summarize_bag(run, horizon)
     sent_profiles = int(p.get("profile_messages_sent", 0))
     inputs = int(t.get("boundary_input_sent", 0))
     lost = int(t.get("lost_samples", 0)) + max(0, sent_profiles - int(t.get("samples", 0)) - int(t.get("lost_samples", 0))
@@ -156,6 +178,29 @@ def summarize(run: dict, horizon: float) -> dict:
     return out
 
 
+def _summarize_bag(run: dict, horizon: float) -> dict:
+    from .bag import analyze_bag
+
+    out = summarize({k: v for k, v in run.items() if k != "bag"}, horizon)
+    bag = analyze_bag(run["bag"])
+    topics = bag["topics"]
+    prof, inp = topics.get("/pbetc/profile", {}), topics.get("/pbetc/boundary_input", {})
+    every = int(run.get("recorder", {}).get("profile_every", 1))
+    out.update({
+        "source": "bag", "bag": run["bag"],
+        "updates": bag["updates"], "boundary_input_sent": int(run.get("trigger", {}).get("boundary_input_sent", 0)),
+        "boundary_input_recorded": inp.get("count", 0), "profile_recorded": prof.get("count", 0),
+        "profile_every": every, "avg_dwell_s": bag["avg_dwell_s"], "min_dwell_s": bag["min_dwell_s"],
+        "reduction_factor": bag["reduction_factor"], "barrier_respected": bool(bag["barrier_respected"])
+        if bag["barrier_respected"] is not None else out["barrier_respected"],
+        "bytes": {name: v["bytes"] for name, v in topics.items()},
+        "rates_hz_sim": {name: v["rate_hz"] for name, v in topics.items()},
+        "recorded_counts": {name: v["count"] for name, v in topics.items()},
+        "recorder_written": run.get("recorder", {}).get("written", {}),
+    })
+    return out
+
+
 def print_summary(s: dict, stream=sys.stdout) -> None:
     w = stream.write
     w(f"pbetc demo: {s['strategy']} c={s['c']:g}, {s['horizon_s']:g} s simulated at real-time factor "
@@ -170,8 +215,15 @@ def print_summary(s: dict, stream=sys.stdout) -> None:
     if "reduction_vs_regular" in s:
         w(f"  vs regular trigger     {s['reduction_vs_regular']:8.1f}x  ({s['regular_updates']} updates under "
           f"{s['regular_strategy']})\n")
-    for topic, n in s["bytes"].items():
-        w(f"  bytes {topic:22s} {n:10d}\n")
+    if s.get("source") == "bag":
+        w(f"  from the bag {s['bag']}:\n")
+        for topic, n in s["recorded_counts"].items():
+            rate = s["rates_hz_sim"].get(topic)
+            rate_text = f"{rate:10.2f} Hz (sim)" if rate is not None and rate == rate else " " * 19
+            w(f"    {topic:24s} {n:8d} msgs {rate_text} {s['bytes'][topic]:12d} bytes\n")
+    else:
+        for topic, n in s["bytes"].items():
+            w(f"  bytes {topic:22s} {n:10d}\n")
     w(f"  actuation delay        p50 {1e3 * (s['actuation_delay_p50_s'] or 0):.3f} ms, p99 "
       f"{1e3 * (s['actuation_delay_p99_s'] or 0):.3f} ms (simulation time)\n")
     w(f"  barrier respected      {s['barrier_respected']}  (monitor V vs trigger V: max relative difference "
@@ -192,9 +244,10 @@ def demo(args) -> int:
     cfg.design(allow_violations=False)  # fail here, with the CLI's message, before starting processes
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
     progress = Progress()
-    run = run_graph(out / "run", params_file, strategy=strategy, c=args.c, horizon=args.horizon,
+    run = run_graph(out, params_file, strategy=strategy, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                    progress=lambda f: progress(strategy, f))
+                    progress=lambda f: progress(strategy, f), record=not args.no_record,
+                    compression=args.compression, profile_every=args.profile_every)
     progress.done()
     summary = summarize(run, args.horizon)
     if args.compare_regular and strategy.startswith("p-"):

@@ -21,7 +21,7 @@ from rclpy.node import Node
 import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
 
-from .common import CpuMeter, declare_parameters, quiet_design, run_node, sensor_period, write_summary
+from .common import CpuMeter, declare_parameters, profile_publishers, quiet_design, run_node, sensor_period, write_summary
 
 
 class MonitorNode(Node):
@@ -151,7 +151,7 @@ class MonitorNode(Node):
             "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
             "crosscheck_max_rel_W": self.max_rel_W, "max_input_difference": self.max_input_diff,
-            "profile_publishers": self._count_profile_publishers(),
+            "profile_publishers": profile_publishers(self),
             "event_times": times.tolist(),
         }
 
@@ -162,13 +162,6 @@ class MonitorNode(Node):
         values["barrier_respected"] = int(c["barrier_respected"])
         text = "barrier violated" if self.barrier_violations else "ok"
         self.status_pub.publish(ms.encode_status("pbetc/monitor", level, text, values, max(c["t"], 0.0)))
-
-    def _count_profile_publishers(self) -> int:
-        import rclpy
-
-        if rclpy.ok(context=self.context):
-            self._profile_publishers = self.count_publishers(ms.PROFILE.name)
-        return getattr(self, "_profile_publishers", 0)
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())

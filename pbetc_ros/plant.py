@@ -20,7 +20,7 @@ import msg_schemas as ms
 from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
 
-from .common import CpuMeter, declare_parameters, run_node, sensor_period, wait_until, write_summary
+from .common import CpuMeter, declare_parameters, ready_peers, run_node, sensor_period, wait_until, write_summary
 
 
 class PlantNode(Node):
@@ -77,10 +77,7 @@ class PlantNode(Node):
         return u
 
     def on_status(self, msg) -> None:
-        for name, status in ms.decode_status(msg).items():
-            peer = name.rsplit("/", 1)[-1]
-            if peer in self.peers and status["values"].get("profile_publishers", 0) >= 1:
-                self.peer_ready.add(peer)
+        self.peer_ready |= ready_peers(ms.decode_status(msg), self.peers)
 
     def start(self, executor) -> None:
         timeout = self.loop["match_timeout"]

@@ -11,7 +11,7 @@ from setuptools import setup
 
 here = Path(__file__).resolve().parent
 root = here.parent
-EXECUTABLES = ["plant", "trigger", "monitor"]
+EXECUTABLES = ["plant", "trigger", "monitor", "recorder"]
 
 setup(
     name="pbetc_ros",

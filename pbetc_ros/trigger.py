@@ -19,7 +19,7 @@ import msg_schemas as ms
 from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.triggers import make_trigger
 
-from .common import CpuMeter, declare_parameters, quiet_design, run_node, sensor_period, write_summary
+from .common import CpuMeter, declare_parameters, profile_publishers, quiet_design, run_node, sensor_period, write_summary
 
 
 class TriggerNode(Node):
@@ -95,7 +95,7 @@ class TriggerNode(Node):
         started = self.started
         return {
             "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
-            "profile_publishers": self._count_profile_publishers(),
+            "profile_publishers": profile_publishers(self),
             "samples": self.samples, "lost_samples": self.lost,
             "first_sample_t": self.first_t, "last_sample_t": self.last_t, "rejected": self.checker.rejected,
             "rejected_by_reason": dict(self.checker.counts), "updates": self.trigger.updates,
@@ -118,13 +118,6 @@ class TriggerNode(Node):
         level = ms.LEVEL_WARN if (self.lost or self.checker.rejected) else ms.LEVEL_OK
         text = f"{c['updates']} updates" if self.started else "waiting for profile"
         self.status_pub.publish(ms.encode_status("pbetc/trigger", level, text, values, max(c["t"], 0.0)))
-
-    def _count_profile_publishers(self) -> int:
-        import rclpy
-
-        if rclpy.ok(context=self.context):
-            self._profile_publishers = self.count_publishers(ms.PROFILE.name)
-        return getattr(self, "_profile_publishers", 0)
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())

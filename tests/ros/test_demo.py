@@ -23,4 +23,4 @@ def test_demo_cli_writes_the_summary(tmp_path, domain_id):
     assert summary["reduction_factor"] == summary["profile_messages"] / summary["updates"]
     assert "reduction factor" in proc.stdout and "Traceback" not in proc.stderr
     assert (out / "summary.json").is_file()
-    assert {p.name for p in (out / "run").glob("*.log")} >= {"plant.log", "trigger.log", "monitor.log"}
+    assert {p.name for p in out.glob("*.log")} >= {"plant.log", "trigger.log", "monitor.log"}

@@ -1,0 +1,164 @@
+"""Recording real runs to MCAP, reading them back with independent readers, replay, SIGINT/SIGKILL."""
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbetc_ros import PAPER_EXAMPLE_YAML
+from pbetc_ros.bag import analyze_bag, repair_bag
+from pbetc_ros.demo import StatusWatcher, run_graph, summarize
+from pbetc_ros.launch import Graph
+from tests.ros.test_loop import simulate_like
+
+HORIZON, RTF = 8.0, 2.0
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recorded")
+    domain = 150 + os.getpid() % 50
+    run = run_graph(out, str(PAPER_EXAMPLE_YAML), strategy="p-cetc", c=1.0, horizon=HORIZON,
+                    real_time_factor=RTF, domain_id=domain, record=True)
+    assert all(code == 0 for code in run["codes"].values()), run["codes"]
+    return run
+
+
+def test_recorder_wrote_exactly_what_was_sent(recorded):
+    written = recorded["recorder"]["written"]
+    assert written["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"] == int(HORIZON / 0.001) + 1
+    assert written["/pbetc/boundary_input"] == recorded["trigger"]["boundary_input_sent"]
+    assert written["/clock"] == recorded["plant"]["clock_messages_sent"]
+    bag = Path(recorded["bag"])
+    assert (bag / "metadata.yaml").is_file() and len(list(bag.glob("*.mcap"))) == 1
+
+
+def test_independent_readers_agree_with_pbetc(recorded):
+    from mcap_ros2.reader import read_ros2_messages
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = Path(recorded["bag"])
+    ours = analyze_bag(bag)
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        inputs = [reader.deserialize(raw, con.msgtype) for con, _, raw in
+                  reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/boundary_input"])]
+        first_profile = next(reader.deserialize(raw, con.msgtype) for con, _, raw in
+                             reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/profile"]))
+    assert {k: v for k, v in counts.items()} == {k: v["count"] for k, v in ours["topics"].items()}
+    assert [m.vector.x for m in inputs] == pytest.approx(recorded["trigger"]["inputs"], rel=0, abs=0)
+    assert [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in inputs] == \
+        pytest.approx(ours["event_times"], abs=1e-9)
+    assert first_profile.encoding == "64FC1" and first_profile.width == 201
+    u0 = np.frombuffer(bytes(first_profile.data), dtype="<f8")
+    x = np.linspace(0, 1, 201)
+    np.testing.assert_allclose(u0, 10 * x**2 * (x - 1) ** 2)
+    mcap_inputs = [m.ros_msg.vector.x for m in read_ros2_messages(str(next(bag.glob("*.mcap"))),
+                                                                  topics=["/pbetc/boundary_input"])]
+    assert mcap_inputs == recorded["trigger"]["inputs"]
+
+
+def test_analysis_matches_trigger_monitor_and_simulate(recorded):
+    result = analyze_bag(recorded["bag"])
+    assert result["updates"] == recorded["trigger"]["updates"] == recorded["monitor"]["updates"]
+    assert result["topics"]["/pbetc/profile"]["count"] == recorded["plant"]["profile_messages_sent"]
+    assert result["topics"]["/pbetc/profile"]["rate_hz"] == pytest.approx(1000.0, rel=0.01)
+    assert result["barrier_respected"] is True
+    ref = simulate_like("p-cetc", 1.0, HORIZON, 0.001)
+    assert abs(result["updates"] - ref.updates) <= max(2, 0.1 * ref.updates)
+    summary = summarize(recorded, HORIZON)
+    assert summary["source"] == "bag" and summary["updates"] == result["updates"]
+    assert summary["reduction_factor"] == pytest.approx(result["reduction_factor"])
+
+
+def test_analyze_cli_json_and_plots(recorded, tmp_path):
+    import json
+    js, plots = tmp_path / "a.json", tmp_path / "plots"
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", recorded["bag"], "--json", str(js),
+                           "--plot", str(plots)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(js.read_text())
+    for key in ("topics", "updates", "avg_dwell_s", "min_dwell_s", "reduction_factor", "barrier_respected"):
+        assert key in data
+    assert len(list(plots.glob("*.png"))) >= 4
+
+
+def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
+    from pbetc_ros.replay import replay
+
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"trigger.strategy": "p-cetc",
+                                                               "loop.telemetry_period": 0.2}) as graph:
+        monitor = graph.start("monitor")
+        sent = replay(recorded["bag"], rate=4.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
+                      wait_for=["monitor"], domain_id=domain_id, timeout=60)
+        assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
+        watcher = StatusWatcher(domain_id)
+        try:
+            watcher.wait(lambda: watcher.values("pbetc/monitor").get("processed", 0) >= sent["/pbetc/profile"], 60,
+                         "the replayed monitor to process every sample", [monitor])
+        finally:
+            watcher.close()
+        assert monitor.stop() == 0
+    live, again = recorded["monitor"], monitor.summary()
+    assert again["updates"] == live["updates"] and again["lost_samples"] == 0
+    assert again["V"] == pytest.approx(live["V"], rel=1e-12) and again["W"] == pytest.approx(live["W"], rel=1e-9, abs=1e-12)
+
+
+def _start_recording(tmp_path, domain_id):
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2})
+    recorder = graph.start("recorder", **{"record.output": str(tmp_path / "bag"), "record.compression": "zstd"})
+    trigger = graph.start("trigger")
+    plant = graph.start("plant", **{"loop.wait_for": ["trigger", "recorder"]})
+    watcher = StatusWatcher(domain_id)
+    try:
+        watcher.wait(lambda: watcher.values("pbetc/recorder").get("written/pbetc/profile", 0) > 3000, 60,
+                     "the recorder to write 3000 profiles", [recorder, trigger, plant])
+    finally:
+        watcher.close()
+    return graph, recorder
+
+
+def test_sigint_mid_run_leaves_a_complete_bag(tmp_path, domain_id):
+    graph, recorder = _start_recording(tmp_path, domain_id)
+    with graph:
+        assert recorder.stop() == 0
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    bag = tmp_path / "bag"
+    assert (bag / "metadata.yaml").is_file()
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        n = sum(c.msgcount for c in reader.connections if c.topic == "/pbetc/profile")
+    assert n == recorder.summary()["written"]["/pbetc/profile"] > 3000
+    assert repair_bag(bag)["complete"] is True
+
+
+def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id):
+    shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+    graph, recorder = _start_recording(tmp_path, domain_id)
+    try:
+        with graph:
+            recorder.proc.send_signal(signal.SIGKILL)
+            recorder.proc.wait(10)
+        bag = tmp_path / "bag"
+        assert not (bag / "metadata.yaml").exists()
+        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", str(bag)], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 2 and "repair" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "bag", "repair", str(bag)],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert "recovered" in proc.stdout
+        result = analyze_bag(bag)
+        assert result["topics"]["/pbetc/profile"]["count"] > 0
+    finally:
+        # SIGKILL leaves Fast DDS shared-memory files behind: remove the ones this test created
+        for name in (set(os.listdir("/dev/shm")) - shm_before) if shm_before is not None else ():
+            if name.startswith(("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_")):
+                try:
+                    os.remove(os.path.join("/dev/shm", name))
+                except OSError:
+                    pass
