@@ -95,6 +95,13 @@ class PerformanceState:
         """(aacbnmh): W = e^{-b* t} V0 - V."""
         return self.barrier(t) - self.lyapunov(nw2, m)
 
+    BARRIER_RTOL = 1e-9
+    """W may fall this far below 0, relative to the barrier, before V counts as above it (rounding)."""
+
+    def above_barrier(self, t, W):
+        """V > barrier beyond rounding, i.e. W < -1e-9 e^{-b* t} V0 (asrt)."""
+        return np.asarray(W) < -self.BARRIER_RTOL * self.barrier(t)
+
     def weight(self, W):
         """W (mgw) or max{0, W} (mgwd) for the robust variant."""
         return np.maximum(W, 0.0) if self.robust else W
@@ -193,7 +200,40 @@ class PerformanceTracker:
             self.event_times.append(float(s.t[0]))
         return float(st.lyapunov(s.nw2[0], st.m)), float(st.W), float(st.m)
 
+    def observe_all(self, s: Samples, update: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Many samples at once; ``update[i]``: an input update at sample i. Returns V, W, m arrays.
+
+        Same arithmetic as :meth:`observe` sample by sample (blocks end at updates);
+        the robust variant, whose branch can flip inside a block, goes sample by sample.
+        """
+        n = len(s)
+        V, W, m = np.empty(n), np.empty(n), np.empty(n)
+        if self.state.robust:
+            for i in range(n):
+                V[i], W[i], m[i] = self.observe(s[i], bool(update[i]))
+            return V, W, m
+        start = 0
+        if self.samples == 0 and n:
+            V[0], W[0], m[0] = self.observe(s[0], True)
+            start = 1
+        cuts = [i for i in np.flatnonzero(update) if i >= start] + [n - 1]
+        st = self.state
+        for end in cuts:
+            if end < start:
+                continue
+            block = s[start:end + 1]
+            _, mb, Wb, g = st.advance(block)
+            last = len(block) - 1
+            st.commit(block, last, mb, Wb, g, update=bool(update[end]))
+            m[start:end + 1], W[start:end + 1] = mb, Wb
+            V[start:end + 1] = st.lyapunov(block.nw2, mb)
+            if update[end]:
+                self.event_times.append(float(block.t[last]))
+            self.samples += len(block)
+            start = end + 1
+        return V, W, m
+
     def barrier_violated(self) -> bool:
         """W < 0 beyond rounding at the last sample (only meaningful for the non-robust variants)."""
         st = self.state
-        return st.W < -1e-9 * float(st.barrier(st.t))
+        return bool(st.above_barrier(st.t, st.W))

@@ -124,7 +124,7 @@ class _Recorder:
         if bad.size:
             self.violation("gamma_nonpositive", t[bad[0]], gamma[bad[0]])
         if not tr.robust:
-            bad = np.flatnonzero(W < -tol)
+            bad = np.flatnonzero(st.above_barrier(t, W))
             if bad.size:
                 self.violation("barrier", t[bad[0]], W[bad[0]])
         if res.event and len(tr.events) >= 2:

@@ -555,12 +555,6 @@ def _decimate(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, _TRACE_POINTS)).round().astype(int)) if n else np.zeros(0, int)
 
 
-def _norm2(u: np.ndarray) -> float:
-    """||u||^2 by the trapezoid rule on the contract's grid x_i = i/(N-1)."""
-    sq = u * u
-    return float((sq.sum() - 0.5 * (sq[0] + sq[-1])) / (u.size - 1)) if u.size > 1 else 0.0
-
-
 def _rate(stamps_ns: list[int]) -> float | None:
     if len(stamps_ns) < 2 or max(stamps_ns) == min(stamps_ns):
         return None
@@ -625,7 +619,10 @@ def analyze_bag(bag_path: Path | str) -> dict:
         reduction = len(p_t) * every / len(inputs)
     else:
         reduction = (round(horizon / period) + 1) / len(inputs) if period else None
-    norm_u = np.sqrt(np.array([_norm2(prof_u[i]) for i in order]))
+    from pbetc_core.model import Grid
+
+    profiles = np.stack([prof_u[i] for i in order]) if len(order) else np.zeros((0, 11))
+    norm_u = np.sqrt(Grid(profiles.shape[1]).norm2(profiles)) if len(order) else np.zeros(0)
     result: dict[str, Any] = {
         "path": info["path"], "topics": topics, "updates": len(inputs), "event_times": ev,
         "avg_dwell_s": (ev[-1] - ev[0]) / (len(ev) - 1) if len(ev) > 1 else None,
@@ -660,16 +657,14 @@ def analyze_bag(bag_path: Path | str) -> dict:
         if cfg is not None:
             F = ProfileFunctionals(design)
             tracker = PerformanceTracker(design, cfg.effective_c, cfg["trigger.robust"])
-            S = F(p_t, np.stack([prof_u[i] for i in order]))
+            S = F(p_t, profiles)
             updates = {t for t, _, _ in inputs}
-            V, W = np.empty(len(p_t)), np.empty(len(p_t))
-            violated = False
-            for i in range(len(p_t)):
-                V[i], W[i], _ = tracker.observe(S[i], update=int(p_ns[i]) in updates)
-                violated |= tracker.barrier_violated()
-            traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=(V + W)[idx].tolist())
+            V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
+            barrier = tracker.state.barrier(p_t)
+            violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
+            traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
             result["barrier_respected"] = not violated
-            result["max_V_over_barrier"] = float(np.max(V[1:] / (V + W)[1:])) if len(V) > 1 else None
+            result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
             unmatched = len(updates - set(p_ns.tolist()))
             if cfg["trigger.robust"]:
                 reason = "robust variant: W < 0 is allowed, barrier_respected is informational"

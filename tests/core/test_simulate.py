@@ -112,3 +112,29 @@ def test_trigger_fed_one_sample_at_a_time_matches_block_processing():
         U = one.U
     ref = _run("p-cetc", 8.0, "plain")
     np.testing.assert_allclose([t for t, _ in one.events], ref.event_times)
+
+
+def test_tracker_block_and_sample_by_sample_agree_with_the_trigger():
+    """PerformanceTracker (monitor, bag analysis) recomputes the trigger's V and W from samples and events."""
+    from pbetc_core.lyapunov import PerformanceTracker, Samples
+
+    design = paper_design("p-cetc", 1.0)
+    F = ProfileFunctionals(design)
+    model = PlantModel(design.plant, 0.001)
+    x = design.plant.grid.x
+    u = 10 * x**2 * (x - 1) ** 2
+    trig = make_trigger("p-cetc", design, 1.0)
+    rows, W_trigger = [F(0.0, u)], [trig.start(F(0.0, u)) and trig.state.W]
+    for n in range(1, 12001):
+        u = model.step(u, trig.U)
+        rows.append(F(n * 0.001, u))
+        trig.process(rows[-1])
+        W_trigger.append(trig.state.W)
+    s = Samples(*(np.concatenate([getattr(r, f) for r in rows]) for f in ("t", "ku", "u1", "nu2", "nw2")))
+    update = np.isin(s.t, [t for t, _ in trig.events])
+    one, block = PerformanceTracker(design, 1.0), PerformanceTracker(design, 1.0)
+    W_one = [one.observe(s[i], bool(update[i]))[1] for i in range(len(s))]
+    _, W_block, _ = block.observe_all(s, update)
+    np.testing.assert_allclose(W_one, W_trigger, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(W_block, W_trigger, rtol=1e-9, atol=1e-9)
+    assert one.event_times == block.event_times == [t for t, _ in trig.events]
