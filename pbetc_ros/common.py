@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -134,10 +136,19 @@ def write_summary(path: str, payload: dict) -> None:
         tmp.replace(path)
 
 
+_STOP = threading.Event()
+
+
+def _request_stop(signum, frame) -> None:
+    _STOP.set()
+
+
 def wait_until(node, executor, predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    """Spin until ``predicate()``; raise TimeoutError naming ``what``."""
+    """Spin until ``predicate()``; raise TimeoutError naming ``what`` (KeyboardInterrupt on SIGINT/SIGTERM)."""
     deadline = time.monotonic() + timeout
     while not predicate():
+        if _STOP.is_set():
+            raise KeyboardInterrupt
         if time.monotonic() > deadline:
             raise TimeoutError(f"{what} not seen within {timeout:g} s")
         executor.spin_once(timeout_sec=0.05)
@@ -163,7 +174,12 @@ def run_node(factory: Callable[[], object], name: str, events_executor: bool = T
     """Start a node built by ``factory``, spin until SIGINT/SIGTERM or the node finishes; exit code.
 
     Parameter errors are printed as ``<name>: error: violated: ...`` and give exit code 2.
+    SIGINT/SIGTERM only set a flag that the spin loop checks every 0.1 s, so the node
+    leaves between callbacks, writes its summary and exits 0 (rclpy's own handlers
+    shut the context down mid-spin, which the EventsExecutor reports as an error).
     """
+    from rclpy.signals import SignalHandlerOptions
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -172,7 +188,9 @@ def run_node(factory: Callable[[], object], name: str, events_executor: bool = T
     except ImportError:  # pragma: no cover
         RCLError = RuntimeError
 
-    rclpy.init(args=sys.argv)
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
     node = None
     executor = make_executor(events_executor)
     code = 0
@@ -180,7 +198,7 @@ def run_node(factory: Callable[[], object], name: str, events_executor: bool = T
         node = factory()
         executor.add_node(node)
         node.start(executor)
-        while rclpy.ok() and not node.finished:
+        while rclpy.ok() and not node.finished and not _STOP.is_set():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -191,8 +209,7 @@ def run_node(factory: Callable[[], object], name: str, events_executor: bool = T
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         code = 3
     except (RCLError, RuntimeError):
-        # a signal shut the context down in the middle of spin_once (EventsExecutor raises then)
-        if rclpy.ok():
+        if rclpy.ok() and not _STOP.is_set():
             raise
     finally:
         if node is not None:

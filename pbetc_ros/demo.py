@@ -33,7 +33,9 @@ class StatusWatcher:
 
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("pbetc_demo", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)

@@ -31,7 +31,9 @@ def replay(bag: str, *, rate: float = 1.0, topics: list[str] | None = None, wait
     if missing:
         raise BagError(f"topics not in the bag {bag}: {', '.join(missing)}")
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("pbetc_replay", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)

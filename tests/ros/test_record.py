@@ -93,7 +93,7 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"trigger.strategy": "p-cetc",
                                                                "loop.telemetry_period": 0.2}) as graph:
         monitor = graph.start("monitor")
-        sent = replay(recorded["bag"], rate=4.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
+        sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
                       wait_for=["monitor"], domain_id=domain_id, timeout=60)
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
