@@ -49,11 +49,14 @@ def _param_arg(name: str, value) -> str:
 class NodeProcess:
     """One node process; ``stop`` sends SIGINT and waits."""
 
-    def __init__(self, name: str, out: Path, env: dict, params_file: str | None, params: dict):
-        self.name, self.out = name, out
-        self.summary_path = out / f"{name}.json"
-        self.log_path = out / f"{name}.log"
-        args = [sys.executable, "-m", f"pbetc_ros.{name}", "--ros-args"]
+    def __init__(self, kind: str, out: Path, env: dict, params_file: str | None, params: dict,
+                 name: str | None = None):
+        self.kind, self.name, self.out = kind, name or kind, out
+        self.summary_path = out / f"{self.name}.json"
+        self.log_path = out / f"{self.name}.log"
+        args = [sys.executable, "-m", f"pbetc_ros.{kind}", "--ros-args"]
+        if name:
+            args += ["-r", f"__node:={name}"]
         if params_file:
             args += ["--params-file", str(params_file)]
         for key, value in {**params, "loop.summary_file": str(self.summary_path)}.items():
@@ -102,9 +105,10 @@ class Graph:
         self.params_file, self.params = params_file, dict(params or {})
         self.nodes: dict[str, NodeProcess] = {}
 
-    def start(self, name: str, **params) -> NodeProcess:
-        node = NodeProcess(name, self.out, self.env, self.params_file, {**self.params, **params})
-        self.nodes[name] = node
+    def start(self, kind: str, name: str | None = None, **params) -> NodeProcess:
+        """Start ``pbetc_ros.<kind>``; ``name`` renames the node (and its status, log and summary)."""
+        node = NodeProcess(kind, self.out, self.env, self.params_file, {**self.params, **params}, name)
+        self.nodes[node.name] = node
         return node
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:

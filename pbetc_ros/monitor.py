@@ -161,7 +161,7 @@ class MonitorNode(Node):
         values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
         values["barrier_respected"] = int(c["barrier_respected"])
         text = "barrier violated" if self.barrier_violations else "ok"
-        self.status_pub.publish(ms.encode_status("pbetc/monitor", level, text, values, max(c["t"], 0.0)))
+        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, max(c["t"], 0.0)))
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())

@@ -156,7 +156,7 @@ class PlantNode(Node):
         level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
         values = {k: v for k, v in c.items() if isinstance(v, (int, float))}
         text = "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers")
-        self.status_pub.publish(ms.encode_status("pbetc/plant", level, text, values, self.sim_time))
+        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, self.sim_time))
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())

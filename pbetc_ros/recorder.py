@@ -94,7 +94,7 @@ class RecorderNode(Node):
         values = {"profile_publishers": c["profile_publishers"], "written_total": c["written_total"],
                   **{f"written{k}": v for k, v in c["written"].items()},
                   **{f"received{k}": v for k, v in c["received"].items()}}
-        self.status_pub.publish(ms.encode_status("pbetc/recorder", ms.LEVEL_OK, f"writing {self.path}", values, 0.0))
+        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", ms.LEVEL_OK, f"writing {self.path}", values, 0.0))
 
     def shutdown(self) -> None:
         self.writer.close()

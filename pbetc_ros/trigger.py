@@ -117,7 +117,7 @@ class TriggerNode(Node):
         values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
         level = ms.LEVEL_WARN if (self.lost or self.checker.rejected) else ms.LEVEL_OK
         text = f"{c['updates']} updates" if self.started else "waiting for profile"
-        self.status_pub.publish(ms.encode_status("pbetc/trigger", level, text, values, max(c["t"], 0.0)))
+        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, max(c["t"], 0.0)))
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())

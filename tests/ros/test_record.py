@@ -92,13 +92,13 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
 
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"trigger.strategy": "p-cetc",
                                                                "loop.telemetry_period": 0.2}) as graph:
-        monitor = graph.start("monitor")
+        monitor = graph.start("monitor", name="monitor_replay")  # the bag holds the live monitor's status
         sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
-                      wait_for=["monitor"], domain_id=domain_id, timeout=60)
+                      wait_for=["monitor_replay"], domain_id=domain_id, timeout=60)
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
         try:
-            watcher.wait(lambda: watcher.values("pbetc/monitor").get("processed", 0) >= sent["/pbetc/profile"], 60,
+            watcher.wait(lambda: watcher.values("pbetc/monitor_replay").get("processed", 0) >= sent["/pbetc/profile"], 60,
                          "the replayed monitor to process every sample", [monitor])
         finally:
             watcher.close()
