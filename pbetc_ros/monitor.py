@@ -16,25 +16,21 @@ import time
 from collections import deque
 
 import numpy as np
-from rclpy.node import Node
-
 import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
 
-from .common import CpuMeter, declare_parameters, profile_publishers, quiet_design, run_node, sensor_period, write_summary
+from .common import profile_publishers, quiet_design, run_node, sensor_period
+from .node import PbetcNode
 
 
-class MonitorNode(Node):
+class MonitorNode(PbetcNode):
     def __init__(self):
         super().__init__("monitor")
         from rcl_interfaces.msg import ParameterDescriptor
 
-        self.cfg, self.loop = declare_parameters(self)
-        self.cpu = CpuMeter()
         self.log_period = self.declare_parameter(
             "loop.log_period", 2.0, ParameterDescriptor(description="wall seconds between console lines",
                                                         read_only=True)).value
-        self.finished = False
         plant = self.cfg.plant()
         self.design = quiet_design(self.cfg, plant)
         self.nodes = plant.grid.nodes
@@ -59,17 +55,11 @@ class MonitorNode(Node):
         self.input_checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
-        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
-                                                ms.DIAGNOSTICS.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
-        self.create_timer(self.loop["telemetry_period"], self.publish_status)
-
-    def start(self, executor) -> None:
-        """Nothing to wait for: the plant waits until this node reports it sees the profile."""
 
     @staticmethod
     def _key(t: float) -> int:
@@ -155,16 +145,9 @@ class MonitorNode(Node):
             "event_times": times.tolist(),
         }
 
-    def publish_status(self) -> None:
-        c = self.counters()
+    def status(self, c: dict) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if (self.barrier_violations or self.lost) else ms.LEVEL_OK
-        values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
-        values["barrier_respected"] = int(c["barrier_respected"])
-        text = "barrier violated" if self.barrier_violations else "ok"
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, max(c["t"], 0.0)))
-
-    def shutdown(self) -> None:
-        write_summary(self.loop["summary_file"], self.counters())
+        return level, "barrier violated" if self.barrier_violations else "ok", max(c["t"], 0.0)
 
 
 def main(args=None) -> int:

@@ -14,22 +14,19 @@ import sys
 import time
 
 import numpy as np
-from rclpy.node import Node
-
 import msg_schemas as ms
 from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
 
-from .common import CpuMeter, declare_parameters, ready_peers, run_node, sensor_period, wait_until, write_summary
+from .common import ready_peers, run_node, sensor_period, wait_until
+from .node import PbetcNode
 
 
-class PlantNode(Node):
+class PlantNode(PbetcNode):
     def __init__(self):
         super().__init__("plant")
         from rcl_interfaces.msg import ParameterDescriptor
 
-        self.cfg, self.loop = declare_parameters(self)
-        self.cpu = CpuMeter()
         self.peers = list(self.declare_parameter(
             "loop.wait_for", ["trigger"],
             ParameterDescriptor(description="nodes that must see the profile before the clock starts",
@@ -49,7 +46,6 @@ class PlantNode(Node):
         self.last_index = int(math.floor(horizon / self.period + 1e-9)) if horizon > 0 else None
         self.U = 0.0
         self.n = -1
-        self.finished = False
         self.done = False
         self.inputs_received = 0
         self.last_input_index = -1
@@ -61,8 +57,6 @@ class PlantNode(Node):
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
         self.clock_pub = self.create_publisher(ms.CLOCK.msg_class(), ms.CLOCK.name, ms.CLOCK.qos_profile())
-        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
-                                                ms.DIAGNOSTICS.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
@@ -70,7 +64,6 @@ class PlantNode(Node):
         self._profile_msg = ms.PROFILE.msg_class()()
         self._clock_msg = ms.CLOCK.msg_class()()
         self.profile_bytes = 0
-        self.create_timer(self.loop["telemetry_period"], self.publish_status)
 
     def disturbance(self, t: float, u: np.ndarray) -> np.ndarray:
         """Hook for disturbance studies: returns the profile to continue from (none by default)."""
@@ -151,15 +144,9 @@ class PlantNode(Node):
             "input_times": list(self.input_times),
         }
 
-    def publish_status(self) -> None:
-        c = self.counters()
+    def status(self, c: dict) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
-        values = {k: v for k, v in c.items() if isinstance(v, (int, float))}
-        text = "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers")
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, self.sim_time))
-
-    def shutdown(self) -> None:
-        write_summary(self.loop["summary_file"], self.counters())
+        return level, "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers"), self.sim_time
 
 
 def main(args=None) -> int:

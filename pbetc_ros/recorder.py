@@ -17,21 +17,18 @@ import sys
 import time
 from pathlib import Path
 
-from rclpy.node import Node
-
 import msg_schemas as ms
 
 from .bag import BagWriter
-from .common import CpuMeter, declare_parameters, profile_publishers, run_node, write_summary
+from .common import profile_publishers, run_node
+from .node import PbetcNode
 
 
-class RecorderNode(Node):
+class RecorderNode(PbetcNode):
     def __init__(self):
         super().__init__("recorder")
         from rcl_interfaces.msg import ParameterDescriptor
 
-        self.cfg, self.loop = declare_parameters(self)
-        self.cpu = CpuMeter()
 
         def param(name, default, text):
             return self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True)).value
@@ -40,7 +37,6 @@ class RecorderNode(Node):
         compression = param("record.compression", "zstd", "chunk compression: zstd, lz4 or none")
         self.profile_every = int(param("record.profile_every", 1, "keep every N-th profile message"))
         names = list(param("record.topics", [t.name for t in ms.ALL_TOPICS], "topics to record"))
-        self.finished = False
         if self.profile_every < 1:
             from pbetc_core.validation import ParameterError
             raise ParameterError(f"violated: record.profile_every >= 1 (got {self.profile_every})")
@@ -60,9 +56,6 @@ class RecorderNode(Node):
             qos = topic.qos_profile()
             qos.depth = max(qos.depth, 1000)  # same policies as offered, a deep queue so bursts are not overwritten
             self.create_subscription(topic.msg_class(), topic.name, self._callback(topic.name), qos, raw=True)
-        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
-                                                ms.DIAGNOSTICS.qos_profile())
-        self.create_timer(self.loop["telemetry_period"], self.publish_status)
         self.get_logger().info(f"recording {', '.join(names)} to {self.path} ({compression})")
 
     def _callback(self, name: str):
@@ -79,9 +72,6 @@ class RecorderNode(Node):
 
         return on_message
 
-    def start(self, executor) -> None:
-        """Nothing to wait for: the plant waits until this node reports it sees the profile."""
-
     def counters(self) -> dict:
         return {"node": "recorder", "cpu_s": self.cpu.seconds(), "bag": str(self.path),
                 "profile_publishers": profile_publishers(self),
@@ -89,16 +79,17 @@ class RecorderNode(Node):
                 "bytes": dict(self.writer.bytes), "profile_every": self.profile_every,
                 "written_total": sum(self.writer.counts.values())}
 
-    def publish_status(self) -> None:
-        c = self.counters()
-        values = {"profile_publishers": c["profile_publishers"], "written_total": c["written_total"],
-                  **{f"written{k}": v for k, v in c["written"].items()},
-                  **{f"received{k}": v for k, v in c["received"].items()}}
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", ms.LEVEL_OK, f"writing {self.path}", values, 0.0))
+    def status_values(self, c: dict) -> dict:
+        return {"profile_publishers": c["profile_publishers"], "written_total": c["written_total"],
+                **{f"written{k}": v for k, v in c["written"].items()},
+                **{f"received{k}": v for k, v in c["received"].items()}}
+
+    def status(self, c: dict) -> tuple[int, str, float]:
+        return ms.LEVEL_OK, f"writing {self.path}", 0.0
 
     def shutdown(self) -> None:
         self.writer.close()
-        write_summary(self.loop["summary_file"], self.counters())
+        super().shutdown()
 
 
 def main(args=None) -> int:

@@ -13,21 +13,17 @@ import sys
 import time
 
 import numpy as np
-from rclpy.node import Node
-
 import msg_schemas as ms
 from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.triggers import make_trigger
 
-from .common import CpuMeter, declare_parameters, profile_publishers, quiet_design, run_node, sensor_period, write_summary
+from .common import profile_publishers, quiet_design, run_node, sensor_period
+from .node import PbetcNode
 
 
-class TriggerNode(Node):
+class TriggerNode(PbetcNode):
     def __init__(self):
         super().__init__("trigger")
-        self.cfg, self.loop = declare_parameters(self)
-        self.cpu = CpuMeter()
-        self.finished = False
         plant = self.cfg.plant()
         self.design = quiet_design(self.cfg, plant)
         for name, value in self.design.chosen.items():
@@ -50,17 +46,10 @@ class TriggerNode(Node):
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
-        self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
-                                                ms.DIAGNOSTICS.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
-        self.create_timer(min(0.1, self.loop["telemetry_period"]), self.publish_status_if_due)
-        self._status_due = 0.0
         self.get_logger().info(
             f"{self.trigger.name} c={self.trigger.c:g}: tau={self.design.tau:.5g} s, b*={self.design.b_star:.5g}, "
             f"sensor period {self.period:g} s")
-
-    def start(self, executor) -> None:
-        """Nothing to wait for: the plant waits until this node reports it sees the profile."""
 
     def on_profile(self, msg) -> None:
         got = self.checker.accept(ms.decode_profile, msg, self.nodes)
@@ -108,19 +97,9 @@ class TriggerNode(Node):
             "event_times": times.tolist(), "inputs": [e[1] for e in self.trigger.events],
         }
 
-    def publish_status_if_due(self) -> None:
-        now = self.get_clock().now().nanoseconds * 1e-9  # wall clock (the node does not use /clock)
-        if now < self._status_due:
-            return
-        self._status_due = now + self.loop["telemetry_period"]
-        c = self.counters()
-        values = {k: v for k, v in c.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    def status(self, c: dict) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if (self.lost or self.checker.rejected) else ms.LEVEL_OK
-        text = f"{c['updates']} updates" if self.started else "waiting for profile"
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, values, max(c["t"], 0.0)))
-
-    def shutdown(self) -> None:
-        write_summary(self.loop["summary_file"], self.counters())
+        return level, f"{c['updates']} updates" if self.started else "waiting for profile", max(c["t"], 0.0)
 
 
 def main(args=None) -> int:
