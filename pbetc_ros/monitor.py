@@ -20,7 +20,7 @@ import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
 
 from .common import profile_publishers, quiet_design, run_node, sensor_period
-from .node import PbetcNode
+from .node import PbetcNode, ProfileStream
 
 
 class MonitorNode(PbetcNode):
@@ -44,16 +44,14 @@ class MonitorNode(PbetcNode):
         self.confirmed_t = -math.inf
         self.trigger_reported: dict[float, tuple[float, float]] = {}
         self.processed = 0
-        self.lost = 0
-        self.last_index = -1
         self.max_rel_V = self.max_rel_W = 0.0
         self.max_input_diff = 0.0
         self.compared = 0
         self.barrier_violations = 0
         self.V = self.W = float("nan")
-        self.profile_checker = ms.StreamChecker(strict=True)
         self.input_checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
+        self.stream = ProfileStream(self.nodes, self.period, self.warn)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
@@ -66,16 +64,11 @@ class MonitorNode(PbetcNode):
         return int(round(t * 1e9))
 
     def on_profile(self, msg) -> None:
-        got = self.profile_checker.accept(ms.decode_profile, msg, self.nodes)
+        got = self.stream.accept(msg)
         if got is None:
-            self.warn(f"rejected profile sample: {self.profile_checker.last_error}")
             return
         t, u = got
         self.cpu.mark()
-        index = int(round(t / self.period))
-        if self.last_index >= 0 and index > self.last_index + 1:
-            self.lost += index - self.last_index - 1
-        self.last_index = index
         self.pending.append(self.functionals(t, u))
         self.drain()
 
@@ -132,8 +125,8 @@ class MonitorNode(PbetcNode):
         times = np.asarray(self.tracker.event_times)
         dwell = np.diff(times)
         return {
-            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending), "lost_samples": self.lost,
-            "rejected": self.profile_checker.rejected + self.input_checker.rejected,
+            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending), "lost_samples": self.stream.lost,
+            "rejected": self.stream.rejected + self.input_checker.rejected,
             "updates": len(self.tracker.event_times), "boundary_input_received": len(self.inputs),
             "V": self.V, "W": self.W, "t": float(self.state.t) if self.processed else -1.0,
             "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
@@ -146,7 +139,7 @@ class MonitorNode(PbetcNode):
         }
 
     def status(self, c: dict) -> tuple[int, str, float]:
-        level = ms.LEVEL_WARN if (self.barrier_violations or self.lost) else ms.LEVEL_OK
+        level = ms.LEVEL_WARN if (self.barrier_violations or self.stream.lost) else ms.LEVEL_OK
         return level, "barrier violated" if self.barrier_violations else "ok", max(c["t"], 0.0)
 
 

@@ -42,3 +42,36 @@ class PbetcNode(Node):
 
     def shutdown(self) -> None:
         write_summary(self.loop["summary_file"], self.counters())
+
+
+class ProfileStream:
+    """Intake of ``/pbetc/profile``: decode, reject and count malformed samples (with a
+    rate-limited warning), count gaps in the stamps (multiples of the sensor period) as lost."""
+
+    def __init__(self, nodes: int, period: float, warn):
+        self.nodes, self.period, self.warn = nodes, period, warn
+        self.checker = ms.StreamChecker(strict=True)
+        self.samples = self.lost = 0
+        self.last_index = -1
+        self.first_t = self.last_t = None
+
+    def accept(self, msg):
+        """(t, u) of a good sample, None for a rejected one."""
+        got = self.checker.accept(ms.decode_profile, msg, self.nodes)
+        if got is None:
+            self.warn(f"rejected profile sample: {self.checker.last_error}")
+            return None
+        t = got[0]
+        index = int(round(t / self.period))
+        if self.last_index >= 0 and index > self.last_index + 1:
+            self.lost += index - self.last_index - 1
+        self.last_index = index
+        self.samples += 1
+        if self.first_t is None:
+            self.first_t = t
+        self.last_t = t
+        return got
+
+    @property
+    def rejected(self) -> int:
+        return self.checker.rejected

@@ -18,7 +18,7 @@ from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.triggers import make_trigger
 
 from .common import profile_publishers, quiet_design, run_node, sensor_period
-from .node import PbetcNode
+from .node import PbetcNode, ProfileStream
 
 
 class TriggerNode(PbetcNode):
@@ -37,13 +37,9 @@ class TriggerNode(PbetcNode):
         self.trigger = make_trigger(self.cfg["trigger.strategy"], self.design, self.cfg.effective_c,
                                     self.cfg["trigger.robust"])
         self.started = False
-        self.samples = 0
-        self.lost = 0
-        self.last_index = -1
         self.inputs_sent = 0
-        self.first_t = self.last_t = None
-        self.checker = ms.StreamChecker(strict=True)
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
+        self.stream = ProfileStream(self.nodes, self.period, self.warn)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
@@ -52,20 +48,11 @@ class TriggerNode(PbetcNode):
             f"sensor period {self.period:g} s")
 
     def on_profile(self, msg) -> None:
-        got = self.checker.accept(ms.decode_profile, msg, self.nodes)
+        got = self.stream.accept(msg)
         if got is None:
-            self.warn(f"rejected profile sample: {self.checker.last_error}")
             return
         t, u = got
         self.cpu.mark()
-        index = int(round(t / self.period))
-        if self.last_index >= 0 and index > self.last_index + 1:
-            self.lost += index - self.last_index - 1
-        self.last_index = index
-        self.samples += 1
-        if self.first_t is None:
-            self.first_t = t
-        self.last_t = t
         s = self.functionals(t, u)
         if not self.started:
             self.started = True
@@ -85,9 +72,9 @@ class TriggerNode(PbetcNode):
         return {
             "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
             "profile_publishers": profile_publishers(self),
-            "samples": self.samples, "lost_samples": self.lost,
-            "first_sample_t": self.first_t, "last_sample_t": self.last_t, "rejected": self.checker.rejected,
-            "rejected_by_reason": dict(self.checker.counts), "updates": self.trigger.updates,
+            "samples": self.stream.samples, "lost_samples": self.stream.lost,
+            "first_sample_t": self.stream.first_t, "last_sample_t": self.stream.last_t,
+            "rejected": self.stream.rejected, "rejected_by_reason": dict(self.stream.checker.counts), "updates": self.trigger.updates,
             "boundary_input_sent": self.inputs_sent, "t": st.t if started else -1.0,
             "V": float(st.barrier(st.t) - st.W) if started else float("nan"),
             "W": float(st.W) if started else float("nan"), "m": float(st.m) if started else float("nan"),
@@ -98,7 +85,7 @@ class TriggerNode(PbetcNode):
         }
 
     def status(self, c: dict) -> tuple[int, str, float]:
-        level = ms.LEVEL_WARN if (self.lost or self.checker.rejected) else ms.LEVEL_OK
+        level = ms.LEVEL_WARN if (self.stream.lost or self.stream.rejected) else ms.LEVEL_OK
         return level, f"{c['updates']} updates" if self.started else "waiting for profile", max(c["t"], 0.0)
 
 
