@@ -2,12 +2,14 @@
 
 Subscribes with each topic's QoS to the serialized CDR bytes (no decode) and
 writes them through :class:`pbetc_ros.bag.BagWriter`: logTime is the receive
-time; simulation time is in the messages' stamps. publishTime should be the
-sender's source timestamp, as rosbag2 records it, but in these wheels only the
-default executor delivers MessageInfo and it cannot keep up with the 2 kHz
-profile stream on two cores (it lost 4% of the profiles in our test), while the
-EventsExecutor keeps up but crashes on a MessageInfo callback. So the recorder
-uses the EventsExecutor and publishTime = logTime, said in the bag's custom data. ``record.profile_every`` N > 1 keeps every
+time and publishTime the sender's source timestamp, both from the middleware's
+MessageInfo, as rosbag2 records them; simulation time is in the stamps.
+
+The subscriptions live on a second node that no executor spins; a 2 ms timer
+takes every queued message from them directly. In these wheels only the
+default executor hands MessageInfo to callbacks, and it cannot keep up with the
+2 kHz profile stream on two cores (it lost 4% in our test), while the
+EventsExecutor keeps up but crashes on a MessageInfo callback. ``record.profile_every`` N > 1 keeps every
 N-th profile message and says so in the bag's metadata. On SIGINT/SIGTERM the
 bag is finalised (summary, metadata.yaml) before exit.
 """
@@ -48,29 +50,37 @@ class RecorderNode(PbetcNode):
         topics = [known[n] for n in names]
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {"pbetc/config": self.cfg.to_yaml(), "profile_every": str(self.profile_every),
-                  "recorded_by": "pbetc_ros recorder", "publish_time": "receive time (see pbetc_ros.recorder)"}
+                  "recorded_by": "pbetc_ros recorder"}
         self.writer = BagWriter(self.path, topics, compression=compression, custom_data=custom)
         self.received = {t.name: 0 for t in topics}
         self.skipped_profiles = 0
+        import rclpy
+
+        self.taker = rclpy.create_node(f"{self.get_name()}_take", context=self.context)
+        self.subscriptions_to_take = []
         for topic in topics:
             qos = topic.qos_profile()
             qos.depth = max(qos.depth, 1000)  # same policies as offered, a deep queue so bursts are not overwritten
-            self.create_subscription(topic.msg_class(), topic.name, self._callback(topic.name), qos, raw=True)
+            sub = self.taker.create_subscription(topic.msg_class(), topic.name, lambda msg: None, qos, raw=True)
+            self.subscriptions_to_take.append((topic.name, sub))
+        self.create_timer(0.002, self.take_all)
         self.get_logger().info(f"recording {', '.join(names)} to {self.path} ({compression})")
 
-    def _callback(self, name: str):
-        profile = name == ms.PROFILE.name
-
-        def on_message(data: bytes) -> None:
-            now = time.time_ns()
-            self.cpu.mark()
-            self.received[name] += 1
-            if profile and (self.received[name] - 1) % self.profile_every:
-                self.skipped_profiles += 1
-                return
-            self.writer.write(name, data, now, now)
-
-        return on_message
+    def take_all(self) -> None:
+        """Write every message queued on the subscriptions, with its MessageInfo timestamps."""
+        for name, sub in self.subscriptions_to_take:
+            profile = name == ms.PROFILE.name
+            with sub.handle:
+                while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    data, info = taken
+                    self.cpu.mark()
+                    self.received[name] += 1
+                    if profile and (self.received[name] - 1) % self.profile_every:
+                        self.skipped_profiles += 1
+                        continue
+                    now = time.time_ns()
+                    self.writer.write(name, data, int(info.get("received_timestamp") or now),
+                                      int(info.get("source_timestamp") or now))
 
     def counters(self) -> dict:
         return {"node": "recorder", "cpu_s": self.cpu.seconds(), "bag": str(self.path),
@@ -88,8 +98,13 @@ class RecorderNode(PbetcNode):
         return ms.LEVEL_OK, f"writing {self.path}", 0.0
 
     def shutdown(self) -> None:
+        import rclpy
+
+        if rclpy.ok(context=self.context):
+            self.take_all()
         self.writer.close()
         super().shutdown()
+        self.taker.destroy_node()
 
 
 def main(args=None) -> int:

@@ -162,3 +162,17 @@ def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id):
                     os.remove(os.path.join("/dev/shm", name))
                 except OSError:
                     pass
+
+
+def test_bag_times_are_receive_and_source_timestamps(recorded):
+    """logTime = receive time, publishTime = the sender's time (wall clock ns), as rosbag2 records them."""
+    from pbetc_ros.bag import read_messages
+
+    msgs = list(read_messages(recorded["bag"], topics=["/pbetc/profile"]))
+    log = np.array([m.log_time_ns for m in msgs])
+    pub = np.array([m.publish_time_ns for m in msgs])
+    assert np.all(log >= pub)  # received after it was sent
+    assert np.median(log - pub) < 50e6  # within 50 ms on one machine
+    assert np.all(np.diff(pub) >= 0)  # the plant publishes in order
+    span = (pub[-1] - pub[0]) / 1e9
+    assert span == pytest.approx(HORIZON / RTF, rel=0.1)  # paced at the real-time factor
