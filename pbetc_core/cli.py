@@ -196,7 +196,11 @@ def cmd_demo(args) -> int:
         from pbetc_ros.demo import demo
     except ImportError as exc:
         raise ParameterError(f"the ROS demo needs rclpy (pip install 'pbetc[ros]'): {exc}") from None
-    return demo(args)
+    try:
+        return demo(args)
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 1
 
 
 def cmd_run(args) -> int:

@@ -30,7 +30,7 @@ __all__ = ["Kernels", "bessel_kernel", "closed_form_kernels", "numerical_kernels
 def bessel_ratio(s: np.ndarray, order: int = 0) -> np.ndarray:
     """d^m/ds^m of F(s) = I1(sqrt s)/sqrt s, extended to s < 0 as J1(sqrt(-s))/sqrt(-s).
 
-    F^(m)(s) = I_{m+1}(z) / (2^m z^{m+1}) with z = sqrt(s); for s < 0, (-1/2)^m J_{m+1}(z) / z^{m+1};
+    F^(m)(s) = I_{m+1}(z) / (2^m z^{m+1}) with z = sqrt(|s|), and J_{m+1} in place of I_{m+1} for s < 0;
     near s = 0 the power series F^(m)(s) = sum_n (n+m)!/n! s^n / (2 4^(n+m) (n+m)! (n+m+1)!).
     """
     s = np.asarray(s, dtype=float)
@@ -38,7 +38,7 @@ def bessel_ratio(s: np.ndarray, order: int = 0) -> np.ndarray:
     small = np.abs(s) < 1e-2
     z = np.sqrt(np.abs(s[~small]))
     pos = s[~small] > 0
-    big = np.where(pos, iv(order + 1, z), (-1.0) ** order * jv(order + 1, z))
+    big = np.where(pos, iv(order + 1, z), jv(order + 1, z))
     out[~small] = big / (2.0**order * z ** (order + 1))
     ss = s[small]
     acc = np.zeros_like(ss)

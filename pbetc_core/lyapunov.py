@@ -10,11 +10,11 @@ dm/dt = -eta m - rho d^2 + beta1 ||u||^2 + beta2 u(1)^2 + c W     (ggl); c = 0: 
 robust: c max{0, W} in place of c W                               (ggld)
 
 Integration rule for m between two samples t0 < t1 (used everywhere): the
-ODE is linear in m, dm/dt = -(eta + c) m + g(t) with g free of m; the linear
+ODE is linear in m, dm/dt = -k_m m + g(t), k_m = eta + c, with g free of m; the linear
 part is integrated exactly and g is interpolated linearly between its values
 just after the earlier sample (after any input update there, so d = 0 at an
 event) and just before the later one:
-m1 = e^{-a D} m0 + g0 phi1 + (g1 - g0) (D - phi1)/(a D), phi1 = (1 - e^{-a D})/a.
+m1 = e^{-k_m D} m0 + g0 phi1 + (g1 - g0) (D - phi1)/(k_m D), phi1 = (1 - e^{-k_m D})/k_m.
 For the robust variant the branch (c or 0) is the one of the earlier sample.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from scipy.signal import lfilter
 
 from .design import TriggerDesign
 
-__all__ = ["Samples", "ProfileFunctionals", "PerformanceState"]
+__all__ = ["Samples", "ProfileFunctionals", "PerformanceState", "PerformanceTracker"]
 
 
 @dataclass

@@ -21,7 +21,7 @@ from .model import PlantModel
 from .triggers import EventTrigger, make_trigger
 from .validation import require
 
-__all__ = ["SimulationResult", "simulate", "INVARIANTS"]
+__all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics"]
 
 INVARIANTS = {
     "m_positive": "m(t) > 0 (Lemma 1, R3)",
@@ -29,6 +29,14 @@ INVARIANTS = {
     "barrier": "V(t) <= e^{-b* t} V0 (asrt), (hhf)",
     "dwell": "t_{j+1} - t_j >= tau (mdt) (h for PETC)",
 }
+
+
+def dwell_statistics(event_times) -> dict:
+    """avg/min/max of the inter-event intervals (avg = mean interval, as Table 1); NaN below two events."""
+    dw = np.diff(np.asarray(event_times, dtype=float))
+    if not dw.size:
+        return {"avg_dwell_s": math.nan, "min_dwell_s": math.nan, "max_dwell_s": math.nan}
+    return {"avg_dwell_s": float(dw.mean()), "min_dwell_s": float(dw.min()), "max_dwell_s": float(dw.max())}
 
 
 @dataclass
@@ -59,13 +67,11 @@ class SimulationResult:
     @property
     def avg_dwell_s(self) -> float:
         """Mean of the inter-event intervals (nan with fewer than two events)."""
-        dw = self.dwell_times
-        return float(dw.mean()) if dw.size else math.nan
+        return dwell_statistics(self.event_times)["avg_dwell_s"]
 
     @property
     def min_dwell_s(self) -> float:
-        dw = self.dwell_times
-        return float(dw.min()) if dw.size else math.nan
+        return dwell_statistics(self.event_times)["min_dwell_s"]
 
     @property
     def barrier_respected(self) -> bool:
@@ -172,6 +178,11 @@ def simulate(
     require(sensor_period > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
             "simulation: sensor_period must be a positive multiple of dt", sensor_period=sensor_period, dt=dt)
     stride = int(round(ratio))
+    if strategy.endswith("petc"):
+        per_check = design.h / sensor_period
+        require(abs(per_check - round(per_check)) < 1e-9 and round(per_check) >= 1,
+                "simulation: for PETC the sensor period must divide h, so that a sample exists at every t = n h "
+                "(petwq)", sensor_period=sensor_period, h=design.h)
     if design.plant.theta2:
         u0 = np.array(u0, dtype=float)
         u0[0] = 0.0

@@ -28,6 +28,8 @@ from pathlib import Path
 from typing import IO, Any, Iterable, Iterator, NamedTuple, Sequence
 
 import numpy as np
+
+from pbetc_core.simulate import dwell_statistics
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -610,7 +612,6 @@ def analyze_bag(bag_path: Path | str) -> dict:
     p_t = p_ns / 1e9
     inputs.sort()
     ev = [t / 1e9 for t, _, _ in inputs]
-    dwell = np.diff(ev)
     period = float(np.median(np.diff(p_t))) if len(p_t) > 1 else None
     horizon = float(p_t[-1] - p_t[0]) if len(p_t) else None
     if not inputs:
@@ -625,9 +626,7 @@ def analyze_bag(bag_path: Path | str) -> dict:
     norm_u = np.sqrt(Grid(profiles.shape[1]).norm2(profiles)) if len(order) else np.zeros(0)
     result: dict[str, Any] = {
         "path": info["path"], "topics": topics, "updates": len(inputs), "event_times": ev,
-        "avg_dwell_s": (ev[-1] - ev[0]) / (len(ev) - 1) if len(ev) > 1 else None,
-        "min_dwell_s": float(dwell.min()) if dwell.size else None,
-        "max_dwell_s": float(dwell.max()) if dwell.size else None,
+        **dwell_statistics(ev),
         "sensor_period_s": period, "horizon_s": horizon, "reduction_factor": reduction,
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
         "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,

@@ -1,4 +1,4 @@
-"""What the three nodes share: parameters from the pbetc config, start-up checks, shutdown.
+"""What the pbetc nodes share: parameters from the pbetc config, start-up checks, shutdown.
 
 Parameters are the dotted names of the config file (``plant.eps``, ``trigger.c``,
 ...), declared read-only with descriptors, so ``--ros-args --params-file
@@ -23,7 +23,7 @@ from pbetc_core.validation import ParameterError
 LOOP_DEFAULTS = {
     "loop.sensor_period": (0.0, "seconds of simulation time between profile samples; 0: dt (h for PETC)"),
     "loop.real_time_factor": (1.0, "simulated seconds per wall-clock second"),
-    "loop.horizon": (0.0, "simulated seconds to run (0: until stopped)"),
+    "loop.horizon": (0.0, "simulated seconds the plant runs (0: until stopped); it then idles until stopped"),
     "loop.clock_period": (0.01, "seconds of simulation time between /clock messages (a multiple of the sensor period)"),
     "loop.telemetry_period": (0.5, "wall seconds between status messages on /diagnostics"),
     "loop.summary_file": ("", "write this node's counters as JSON here at shutdown"),
@@ -91,6 +91,11 @@ def sensor_period(cfg: Config, loop: dict) -> float:
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ParameterError(f"violated: loop.sensor_period must be a positive multiple of plant.dt "
                              f"(got {period!r}, dt={cfg['plant.dt']!r})")
+    if cfg["trigger.strategy"].endswith("petc"):
+        per_check = cfg["trigger.h"] / period
+        if abs(per_check - round(per_check)) > 1e-9 or round(per_check) < 1:
+            raise ParameterError(f"violated: for PETC loop.sensor_period must divide trigger.h, so that a sample "
+                                 f"exists at every t = n h (petwq) (got {period!r}, h={cfg['trigger.h']!r})")
     return period
 
 

@@ -31,7 +31,6 @@ class StatusWatcher:
 
         import msg_schemas as ms
 
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.context = rclpy.Context()
         from rclpy.signals import SignalHandlerOptions
 
@@ -126,8 +125,10 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             print(f"pbetc demo: warning: {exc}", file=sys.stderr)
         wall_s = time.monotonic() - t0
     finally:
-        watcher.close()
-        codes = graph.stop()
+        try:
+            codes = graph.stop()
+        finally:
+            watcher.close()
     result = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id,
               **{name: node.summary() for name, node in graph.nodes.items()}}
     if record:
@@ -203,8 +204,32 @@ def _summarize_bag(run: dict, horizon: float) -> dict:
     return out
 
 
-def print_summary(s: dict, stream=sys.stdout) -> None:
-    w = stream.write
+class _Fmt(dict):
+    """Summary values for printing: missing or non-numeric values print as n/a."""
+
+    def __getitem__(self, key):
+        return _Value(self.get(key))
+
+
+class _Value:
+    def __init__(self, value):
+        self.value = value
+
+    def __format__(self, spec: str) -> str:
+        v = self.value
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            try:
+                return format(v, spec)
+            except ValueError:
+                return format(float(v), spec)
+        return format("n/a" if v is None else str(v), ">" + "".join(ch for ch in spec if ch.isdigit()) if spec else "")
+
+    def __str__(self) -> str:
+        return "n/a" if self.value is None else str(self.value)
+
+
+def print_summary(summary: dict, stream=sys.stdout) -> None:
+    w, s = stream.write, _Fmt(summary)
     w(f"pbetc demo: {s['strategy']} c={s['c']:g}, {s['horizon_s']:g} s simulated at real-time factor "
       f"{s['real_time_factor']:g}, sensor period {s['sensor_period_s']:g} s ({s['wall_s']:.1f} s wall)\n")
     w(f"  profile messages       {s['profile_messages']:8d}  (trigger received {s['profile_received_by_trigger']}, "
@@ -214,20 +239,22 @@ def print_summary(s: dict, stream=sys.stdout) -> None:
       f"{s['avg_dwell_s']:.4f} s, min {s['min_dwell_s']:.4f} s\n")
     w(f"  reduction factor       {s['reduction_factor']:8.1f}x  fewer boundary-input messages than a periodic "
       f"controller at the sensor rate\n")
-    if "reduction_vs_regular" in s:
+    if "reduction_vs_regular" in summary:
         w(f"  vs regular trigger     {s['reduction_vs_regular']:8.1f}x  ({s['regular_updates']} updates under "
           f"{s['regular_strategy']})\n")
-    if s.get("source") == "bag":
+    if summary.get("source") == "bag":
         w(f"  from the bag {s['bag']}:\n")
-        for topic, n in s["recorded_counts"].items():
-            rate = s["rates_hz_sim"].get(topic)
+        for topic, n in summary["recorded_counts"].items():
+            rate = summary["rates_hz_sim"].get(topic)
             rate_text = f"{rate:10.2f} Hz (sim)" if rate is not None and rate == rate else " " * 19
-            w(f"    {topic:24s} {n:8d} msgs {rate_text} {s['bytes'][topic]:12d} bytes\n")
+            w(f"    {topic:24s} {n:8d} msgs {rate_text} {summary['bytes'][topic]:12d} bytes\n")
     else:
-        for topic, n in s["bytes"].items():
+        for topic, n in summary["bytes"].items():
             w(f"  bytes {topic:22s} {n:10d}\n")
-    w(f"  actuation delay        p50 {1e3 * (s['actuation_delay_p50_s'] or 0):.3f} ms, p99 "
-      f"{1e3 * (s['actuation_delay_p99_s'] or 0):.3f} ms (simulation time)\n")
+    ms_ = {k: (1e3 * summary[k] if isinstance(summary.get(k), (int, float)) else None)
+           for k in ("actuation_delay_p50_s", "actuation_delay_p99_s")}
+    w(f"  actuation delay        p50 {_Value(ms_['actuation_delay_p50_s']):.3f} ms, p99 "
+      f"{_Value(ms_['actuation_delay_p99_s']):.3f} ms (simulation time)\n")
     w(f"  barrier respected      {s['barrier_respected']}  (monitor V vs trigger V: max relative difference "
       f"{s['monitor_crosscheck_max_rel_V']:.2e} over {s['monitor_crosscheck_compared']} status samples)\n")
     w(f"  node exit codes        {s['exit_codes']}\n")
@@ -239,6 +266,15 @@ def demo(args) -> int:
 
     from . import PAPER_EXAMPLE_YAML
 
+    from pbetc_core.validation import ParameterError
+
+    for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
+                     (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
+                     (args.profile_every >= 1, f"--profile-every >= 1 (got {args.profile_every!r})")):
+        if not ok:
+            raise ParameterError(f"violated: {text}")
+    if args.out and not args.no_record and (Path(args.out) / "bag").exists() and any((Path(args.out) / "bag").iterdir()):
+        raise ParameterError(f"{Path(args.out) / 'bag'} already holds a bag; choose another --out or remove it")
     params_file = str(args.config or PAPER_EXAMPLE_YAML)
     cfg = load_config(params_file)
     strategy = args.strategy or cfg["trigger.strategy"]

@@ -16,9 +16,6 @@ import sys
 import time
 from pathlib import Path
 
-NODES = ("plant", "trigger", "monitor")
-
-
 def private_domain_id(salt: int = 0) -> int:
     """A domain id in 101..200 derived from the pid (and ``salt``), away from the default 0."""
     return 101 + (os.getpid() * 7 + salt) % 100
@@ -63,8 +60,12 @@ class NodeProcess:
             args += ["-p", _param_arg(key, value)]
         self.args = args
         self.log = open(self.log_path, "w")
-        self.proc = subprocess.Popen(args, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            self.proc = subprocess.Popen(args, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True)
+        except OSError:
+            self.log.close()
+            raise
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -112,7 +113,20 @@ class Graph:
         return node
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
-        return {name: node.stop(timeout) for name, node in reversed(list(self.nodes.items()))}
+        """Stop every node (last started first); an interrupted stop still stops the others."""
+        codes: dict[str, int] = {}
+        nodes = list(reversed(list(self.nodes.items())))
+
+        def stop_from(i: int) -> None:
+            if i < len(nodes):
+                name, node = nodes[i]
+                try:
+                    codes[name] = node.stop(timeout)
+                finally:
+                    stop_from(i + 1)
+
+        stop_from(0)
+        return codes
 
     def __enter__(self):
         return self

@@ -18,6 +18,7 @@ from collections import deque
 import numpy as np
 import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
+from pbetc_core.simulate import dwell_statistics
 
 from .common import profile_publishers, quiet_design, run_node, sensor_period
 from .node import PbetcNode, ProfileStream
@@ -28,6 +29,9 @@ class MonitorNode(PbetcNode):
         super().__init__("monitor")
         from rcl_interfaces.msg import ParameterDescriptor
 
+        self.trigger_status = "pbetc/" + self.declare_parameter(
+            "loop.trigger_name", "trigger", ParameterDescriptor(description="node name of the trigger to follow",
+                                                                read_only=True)).value
         self.log_period = self.declare_parameter(
             "loop.log_period", 2.0, ParameterDescriptor(description="wall seconds between console lines",
                                                         read_only=True)).value
@@ -40,7 +44,8 @@ class MonitorNode(PbetcNode):
         self.state = self.tracker.state
         self.pending: deque = deque()
         self.inputs: dict[int, tuple[float, float]] = {}
-        self.input_ns: set[int] = set()
+        self.input_by_stamp: dict[int, float] = {}  # t_j in ns -> U_j
+        self.inputs_complete = 0  # inputs 0..inputs_complete-1 have all arrived
         self.confirmed_t = -math.inf
         self.trigger_reported: dict[float, tuple[float, float]] = {}
         self.processed = 0
@@ -79,19 +84,20 @@ class MonitorNode(PbetcNode):
             return
         t_j, U, j = got
         self.inputs[j] = (t_j, U)
-        self.input_ns.add(self._key(t_j))
+        self.input_by_stamp[self._key(t_j)] = U
+        while self.inputs_complete in self.inputs:
+            self.inputs_complete += 1
         self.drain()
 
     def on_status(self, msg) -> None:
-        status = ms.decode_status(msg).get("pbetc/trigger")
+        status = ms.decode_status(msg).get(self.trigger_status)
         if status is None:
             return
         v = status["values"]
         t = float(v.get("t", -1.0))
         if t < 0:
             return
-        updates = int(v.get("updates", 0))
-        if all(j in self.inputs for j in range(updates)):
+        if self.inputs_complete >= int(v.get("updates", 0)):  # every input up to that status has arrived
             self.confirmed_t = max(self.confirmed_t, t)
         self.trigger_reported[self._key(t)] = (float(v["V"]), float(v["W"]))
         self.drain()
@@ -102,17 +108,18 @@ class MonitorNode(PbetcNode):
         while self.pending and self.pending[0].t[0] <= self.confirmed_t + 1e-12:
             s = self.pending.popleft()
             t = float(s.t[0])
-            update = self._key(t) in self.input_ns
-            self.V, self.W, _ = self.tracker.observe(s, update)
-            if update or self.processed == 0:
-                sent = [U for (tj, U) in self.inputs.values() if self._key(tj) == self._key(t)]
-                if sent:
-                    self.max_input_diff = max(self.max_input_diff, abs(sent[0] - st.U))
+            key = self._key(t)
+            sent = self.input_by_stamp.get(key)
+            self.V, self.W, _ = self.tracker.observe(s, sent is not None)
+            if sent is not None:
+                self.max_input_diff = max(self.max_input_diff, abs(sent - st.U))
             self.processed += 1
             if not st.robust and self.tracker.barrier_violated():
                 self.barrier_violations += 1
                 self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
-            reported = self.trigger_reported.pop(self._key(t), None)
+            reported = self.trigger_reported.pop(key, None)
+            if len(self.trigger_reported) > 256:  # statuses for samples that never arrived
+                self.trigger_reported = {k: v for k, v in self.trigger_reported.items() if k > key}
             if reported is not None:
                 Vt, Wt = reported
                 scale = max(abs(self.V), 1e-300)
@@ -123,14 +130,12 @@ class MonitorNode(PbetcNode):
 
     def counters(self) -> dict:
         times = np.asarray(self.tracker.event_times)
-        dwell = np.diff(times)
         return {
             "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending), "lost_samples": self.stream.lost,
             "rejected": self.stream.rejected + self.input_checker.rejected,
             "updates": len(self.tracker.event_times), "boundary_input_received": len(self.inputs),
             "V": self.V, "W": self.W, "t": float(self.state.t) if self.processed else -1.0,
-            "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
-            "min_dwell_s": float(dwell.min()) if dwell.size else float("nan"),
+            **dwell_statistics(times),
             "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
             "crosscheck_max_rel_W": self.max_rel_W, "max_input_difference": self.max_input_diff,

@@ -27,6 +27,10 @@ class PlantNode(PbetcNode):
         super().__init__("plant")
         from rcl_interfaces.msg import ParameterDescriptor
 
+        self.exit_at_horizon = bool(self.declare_parameter(
+            "loop.exit_at_horizon", False,
+            ParameterDescriptor(description="exit once the horizon is reached (default: idle until stopped, "
+                                            "so late inputs are still counted)", read_only=True)).value)
         self.peers = list(self.declare_parameter(
             "loop.wait_for", ["trigger"],
             ParameterDescriptor(description="nodes that must see the profile before the clock starts",
@@ -95,6 +99,7 @@ class PlantNode(PbetcNode):
                 self.done = True
                 self.get_logger().info(f"horizon reached: {self.n + 1} profile samples sent")
                 self.publish_status()
+                self.finished = self.exit_at_horizon
                 return
             for _ in range(self.stride):
                 self.u = self.model.step(self.u, self.U)

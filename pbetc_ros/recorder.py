@@ -21,7 +21,7 @@ from pathlib import Path
 
 import msg_schemas as ms
 
-from .bag import BagWriter
+from .bag import BagError, BagWriter
 from .common import profile_publishers, run_node
 from .node import PbetcNode
 
@@ -51,7 +51,11 @@ class RecorderNode(PbetcNode):
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {"pbetc/config": self.cfg.to_yaml(), "profile_every": str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}
-        self.writer = BagWriter(self.path, topics, compression=compression, custom_data=custom)
+        try:
+            self.writer = BagWriter(self.path, topics, compression=compression, custom_data=custom)
+        except BagError as exc:
+            from pbetc_core.validation import ParameterError
+            raise ParameterError(f"record.output / record.compression: {exc}") from None
         self.received = {t.name: 0 for t in topics}
         self.skipped_profiles = 0
         import rclpy

@@ -15,6 +15,7 @@ import time
 import numpy as np
 import msg_schemas as ms
 from pbetc_core.lyapunov import ProfileFunctionals
+from pbetc_core.simulate import dwell_statistics
 from pbetc_core.triggers import make_trigger
 
 from .common import profile_publishers, quiet_design, run_node, sensor_period
@@ -67,7 +68,6 @@ class TriggerNode(PbetcNode):
     def counters(self) -> dict:
         st = self.trigger.state
         times = np.array([e[0] for e in self.trigger.events])
-        dwell = np.diff(times)
         started = self.started
         return {
             "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
@@ -79,8 +79,7 @@ class TriggerNode(PbetcNode):
             "V": float(st.barrier(st.t) - st.W) if started else float("nan"),
             "W": float(st.W) if started else float("nan"), "m": float(st.m) if started else float("nan"),
             "barrier": float(st.barrier(st.t)) if started else float("nan"),
-            "avg_dwell_s": float(dwell.mean()) if dwell.size else float("nan"),
-            "min_dwell_s": float(dwell.min()) if dwell.size else float("nan"),
+            **dwell_statistics(times),
             "event_times": times.tolist(), "inputs": [e[1] for e in self.trigger.events],
         }
 

@@ -131,3 +131,8 @@ def test_entry_point_reports_errors_without_traceback(tmp_path):
     assert "Assumption 1" in proc.stderr and "Traceback" not in proc.stderr
     proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "--help"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "simulate" in proc.stdout and "table" in proc.stdout
+
+
+def test_petc_sensor_period_must_divide_h(capsys):
+    assert main(["simulate", "--strategy", "p-petc", "--horizon", "1", "--sensor-period", "0.003"]) == 2
+    assert "must divide h" in capsys.readouterr().err

@@ -7,12 +7,18 @@ from pbetc_core.kernels import (_goursat, bessel_kernel, bessel_ratio, closed_fo
 from scipy.special import iv, jv
 
 
-def test_bessel_ratio_matches_scipy_and_its_series():
+def test_bessel_ratio_matches_scipy_its_series_and_its_derivatives():
     s = np.array([1e-6, 5e-3, 0.3, 2.5, 40.0, -0.3, -2.5, -40.0])
     z = np.sqrt(np.abs(s))
     for m in range(3):
-        ref = np.where(s > 0, iv(m + 1, z), (-1) ** m * jv(m + 1, z)) / (2**m * z ** (m + 1))
+        ref = np.where(s > 0, iv(m + 1, z), jv(m + 1, z)) / (2**m * z ** (m + 1))
         np.testing.assert_allclose(bessel_ratio(s, m), ref, rtol=1e-12)
+    # each order is the s-derivative of the one before, on both branches and across the series switch
+    grid = np.array([-3.0, -0.5, -0.011, -0.009, 0.009, 0.011, 0.5, 3.0])
+    h = 1e-6
+    for m in range(2):
+        fd = (bessel_ratio(grid + h, m) - bessel_ratio(grid - h, m)) / (2 * h)
+        np.testing.assert_allclose(bessel_ratio(grid, m + 1), fd, rtol=1e-6, atol=1e-9)
 
 
 @pytest.mark.parametrize("theta1", [1, 0])

@@ -24,3 +24,17 @@ def test_demo_cli_writes_the_summary(tmp_path, domain_id):
     assert "reduction factor" in proc.stdout and "Traceback" not in proc.stderr
     assert (out / "summary.json").is_file()
     assert {p.name for p in out.glob("*.log")} >= {"plant.log", "trigger.log", "monitor.log"}
+
+
+def test_demo_refuses_bad_arguments_before_starting_anything(tmp_path, capsys):
+    from pbetc_core.cli import main
+
+    for args, needle in ((["--horizon", "0"], "--horizon > 0"), (["--real-time-factor", "0"], "--real-time-factor > 0"),
+                         (["--profile-every", "0"], "--profile-every >= 1"), (["--c", "-1"], "c >= 0")):
+        assert main(["demo", "--out", str(tmp_path / "o"), *args]) == 2
+        assert needle in capsys.readouterr().err
+    (tmp_path / "o" / "bag").mkdir(parents=True)
+    (tmp_path / "o" / "bag" / "x.mcap").write_bytes(b"x")
+    assert main(["demo", "--out", str(tmp_path / "o")]) == 2
+    assert "already holds a bag" in capsys.readouterr().err
+    assert not list((tmp_path / "o").glob("*.log"))  # no node was started
