@@ -14,6 +14,7 @@ import sys
 import time
 
 import numpy as np
+
 import msg_schemas as ms
 from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
