@@ -12,6 +12,7 @@ from pathlib import Path
 from .config import Config, load_config
 from .design import DesignWarning
 from .expr import ExpressionError
+from .simulate import DEFAULT_ENGINE, ENGINES
 from .triggers import STRATEGIES
 from .validation import ParameterError
 
@@ -300,8 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
     p.add_argument("--sensor-period", type=float, metavar="S",
                    help="how often the trigger sees a profile sample, a multiple of dt (default dt)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal",
-                   help="modal: exact block propagation (default); plain: step-by-step reference")
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
+                   help="blocks: exact inter-event blocks (default); modal: exact block propagation; "
+                        "plain: step-by-step reference")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="write V, ||u||, dwell times and updates as a PNG")
     p.set_defaults(func=cmd_simulate)
@@ -309,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("table", help="the paper's Table 1 with the paper's values")
     common(p, strategy=False)
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=argparse.SUPPRESS)
     p.add_argument("--json", metavar="FILE", help="write rows as JSON")
     p.set_defaults(func=cmd_table)
 

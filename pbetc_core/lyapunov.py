@@ -49,6 +49,10 @@ class Samples:
     def __getitem__(self, index) -> "Samples":
         return Samples(*(np.atleast_1d(getattr(self, f)[index]) for f in ("t", "ku", "u1", "nu2", "nw2")))
 
+    def at(self, index: int) -> "Samples":
+        """Sample ``index`` with scalar fields (for the per-sample formulas)."""
+        return Samples(self.t[index], self.ku[index], self.u1[index], self.nu2[index], self.nw2[index])
+
 
 class ProfileFunctionals:
     """Maps profiles on the grid to :class:`Samples`; the same quadrature as the design."""
@@ -126,18 +130,32 @@ class PerformanceState:
         self.V0 *= np.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
         self.W = float(self.residual(self.t, s0.nw2[0], self.m))
         self.U = float(s0.ku[0])
-        self.g_prev = tuple(float(v[0]) for v in self.forcing(s0, np.zeros(1)))
+        self._restart(s0.at(0))
         return self.U
 
     def _c_eff(self, W) -> float:
         return 0.0 if (self.robust and W < 0) else self.c
 
+    @staticmethod
+    def interval_weights(a: float, D):
+        """The integration rule over intervals D: m1 = E m0 + w0 g0 + w1 g1.
+
+        E = e^{-a D}, w0 = phi1 - phi2, w1 = phi2, phi1 = (1 - e^{-a D})/a, phi2 = (D - phi1)/(a D);
+        g0 just after the earlier sample, g1 just before the later one. D a number or an array.
+        """
+        E = np.exp(-a * D)
+        phi1 = -np.expm1(-a * D) / a
+        phi2 = (D - phi1) / (a * D)
+        return E, phi1 - phi2, phi2
+
     def advance(self, s: Samples):
         """Integrate m through the block ``s`` (input held at ``self.U``).
 
-        Returns (d, m, W) arrays at the block's samples, before any update.
+        Returns (d, m, W, (g0, g1)) arrays at the block's samples, before any update.
         Within one block the robust branch is the one at the block's start;
         callers feed one sample at a time when W may change sign.
+        Evenly spaced samples (to 1e-9 relative) use the first interval's
+        weights throughout and one linear filter.
         """
         p = self.p
         c_eff = self._c_eff(self.W)
@@ -145,21 +163,27 @@ class PerformanceState:
         d = self.U - s.ku
         g0, g1 = self.forcing(s, d)
         g = g0 + c_eff * g1
-        times = np.concatenate([[self.t], s.t])
-        D = np.diff(times)
-        E = np.exp(-a * D)
-        phi1 = -np.expm1(-a * D) / a
-        phi2 = (D - phi1) / (a * D)
-        g_before = np.concatenate([[self.g_prev[0] + c_eff * self.g_prev[1]], g[:-1]])
-        drive = (phi1 - phi2) * g_before + phi2 * g
-        if len(s) == 1:
-            m = np.array([E[0] * self.m + drive[0]])
-        elif np.allclose(D, D[0], rtol=1e-9, atol=0):
-            m, _ = lfilter([1.0], [1.0, -E[0]], drive, zi=[E[0] * self.m])
+        g_start = self.g_prev[0] + c_eff * self.g_prev[1]
+        n = len(s)
+        D0 = float(s.t[0]) - self.t
+        if n > 1:
+            D = np.diff(s.t)
+            uniform = D.max() - D0 <= 1e-9 * abs(D0) and D0 - D.min() <= 1e-9 * abs(D0)
+        if n == 1 or uniform:
+            E, w0, w1 = self.interval_weights(a, D0)
+            drive = w1 * g
+            drive[0] += w0 * g_start
+            if n > 1:
+                drive[1:] += w0 * g[:-1]
+                m, _ = lfilter([1.0], [1.0, -E], drive, zi=[E * self.m])
+            else:
+                m = E * self.m + drive
         else:
-            m = np.empty(len(s))
+            E, w0, w1 = self.interval_weights(a, np.concatenate([[D0], D]))
+            drive = w1 * g + w0 * np.concatenate([[g_start], g[:-1]])
+            m = np.empty(n)
             prev = self.m
-            for i in range(len(s)):
+            for i in range(n):
                 prev = m[i] = E[i] * prev + drive[i]
         W = g1 - m
         return d, m, W, (g0, g1)
@@ -169,9 +193,13 @@ class PerformanceState:
         self.t, self.m, self.W = float(s.t[index]), float(m[index]), float(W[index])
         if update:
             self.U = float(s.ku[index])
-            self.g_prev = tuple(float(v[0]) for v in self.forcing(s[index], np.zeros(1)))
+            self._restart(s.at(index))
         else:
             self.g_prev = (float(g[0][index]), float(g[1][index]))
+
+    def _restart(self, row: "Samples") -> None:
+        """g just after an update at the one sample ``row`` (d = 0 there)."""
+        self.g_prev = tuple(float(v) for v in self.forcing(row, 0.0))
 
 
 class PerformanceTracker:

@@ -9,13 +9,13 @@ from typing import Callable
 from .config import Config
 from .design import DesignWarning
 from .paper import FIGURE_C, TABLE1_C, TABLE1_PAPER_AVG_DWELL_S
-from .simulate import SimulationResult, simulate
+from .simulate import DEFAULT_ENGINE, SimulationResult, simulate
 
 __all__ = ["run_cell", "table1", "format_table", "figures"]
 
 
 def run_cell(config: Config, family: str, c: float, *, horizon: float, allow_violations: bool = False,
-             engine: str = "modal", progress: Callable[[float], None] | None = None, robust: bool = False,
+             engine: str = DEFAULT_ENGINE, progress: Callable[[float], None] | None = None, robust: bool = False,
              sensor_period: float | None = None) -> SimulationResult:
     """One closed-loop run: ``r-<family>`` for c = 0, ``p-<family>`` otherwise."""
     strategy = ("r-" if c == 0 else "p-") + family
@@ -29,7 +29,7 @@ def run_cell(config: Config, family: str, c: float, *, horizon: float, allow_vio
 
 
 def table1(config: Config, *, horizon: float = 500.0, families=("cetc", "petc", "stc"), cs=TABLE1_C,
-           engine: str = "modal", allow_violations: bool = False,
+           engine: str = DEFAULT_ENGINE, allow_violations: bool = False,
            progress: Callable[[str, float], None] | None = None) -> list[dict]:
     """Rows {strategy, c, updates, avg_dwell_s, paper_avg_dwell_s, ...} of Table 1."""
     rows = []

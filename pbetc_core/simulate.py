@@ -1,10 +1,12 @@
 """Deterministic closed-loop simulation of the plant under one event trigger.
 
-Two engines give the same events (tested, and compared in scripts/bench_core.py):
-``plain`` steps the tridiagonal implicit-Euler solve sample by sample;
-``modal`` (default) propagates the same recursion exactly in its eigenbasis
-between events, a whole block of samples at once, dropping modes whose
-contribution is below rounding. The trigger objects are the same in both.
+Three engines give the same events (tested, and compared in scripts/bench_core.py):
+``plain`` steps the tridiagonal implicit-Euler solve sample by sample (the reference);
+``modal`` propagates the same recursion exactly in its eigenbasis between
+events, a block of samples at once, dropping modes whose contribution is below
+rounding; ``blocks`` (default, :mod:`pbetc_core.blocks`) evaluates whole
+inter-event blocks from closed forms with the input step's part tabulated.
+The trigger objects are the same in all three.
 """
 from __future__ import annotations
 
@@ -15,13 +17,17 @@ from typing import Callable
 
 import numpy as np
 
+from .blocks import run_blocks
 from .design import TriggerDesign
 from .lyapunov import ProfileFunctionals, Samples
 from .model import PlantModel
 from .triggers import EventTrigger, make_trigger
 from .validation import require
 
-__all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics"]
+__all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics", "ENGINES", "DEFAULT_ENGINE"]
+
+ENGINES = ("blocks", "modal", "plain")
+DEFAULT_ENGINE = "blocks"
 
 INVARIANTS = {
     "m_positive": "m(t) > 0 (Lemma 1, R3)",
@@ -96,9 +102,15 @@ class SimulationResult:
 
 
 class _Recorder:
-    """Decimated traces and the invariant checks, fed block by block."""
+    """Decimated traces and the invariant checks, fed block by block.
+
+    Blocks are buffered and checked together (every sample, vectorised) when the
+    buffer is full and at :meth:`flush`; counts are numbers of violating samples.
+    """
 
     MAX_LISTED = 20
+    FLUSH_SAMPLES = 1 << 16
+    FLUSH_BLOCKS = 512
 
     def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float):
         self.trigger, self.every, self.tol_dwell = trigger, every, tolerance_dwell
@@ -106,49 +118,81 @@ class _Recorder:
         self.violations: list = []
         self.counts: dict = {}
         self.seen = 0
+        self._pending: list = []
+        self._pending_samples = 0
+        self._dwell_checked = 1  # events[i] - events[i-1] checked for i below this
 
-    def violation(self, name, t, value):
-        self.counts[name] = self.counts.get(name, 0) + 1
-        if len(self.violations) < self.MAX_LISTED:
-            self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": float(t),
-                                    "value": float(value)})
+    def _violations(self, name, t, values, bad) -> list:
+        if not bad.size:
+            return []
+        self.counts[name] = self.counts.get(name, 0) + int(bad.size)
+        first = bad[: self.MAX_LISTED]
+        return [(float(t[i]), name, float(values[i])) for i in first]
 
     def block(self, s: Samples, res, event_index_in_block: int | None):
-        tr, st = self.trigger, self.trigger.state
+        """Record the ``res.consumed`` samples of ``s`` the trigger consumed; an event at ``event_index_in_block``."""
         k = res.consumed
-        t = s.t[:k]
-        m, W, gamma = res.m, res.W, res.gamma
+        block = (s.t[:k], s.nu2[:k], s.nw2[:k], res.m, res.W, res.d, res.gamma,
+                 -1 if event_index_in_block is None else int(event_index_in_block))
+        if k >= self.FLUSH_SAMPLES // 16:  # large enough to check on its own
+            self.flush()
+            self._check([block])
+            return
+        self._pending.append(block)
+        self._pending_samples += k
+        if self._pending_samples >= self.FLUSH_SAMPLES or len(self._pending) >= self.FLUSH_BLOCKS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Check and trace the buffered blocks: m > 0, Gamma <= 0, V <= barrier at every sample, dwell >= bound."""
+        if self._pending:
+            blocks, self._pending, self._pending_samples = self._pending, [], 0
+            self._check(blocks)
+        self._check_dwell()
+
+    def _check(self, blocks: list) -> None:
+        tr, st = self.trigger, self.trigger.state
+        if len(blocks) == 1:
+            t, nu2, nw2, m, W, d, gamma, local = blocks[0]
+            events = np.array([local] if local >= 0 else [], dtype=int)
+        else:
+            t, nu2, nw2, m, W, d, gamma = (np.concatenate([b[i] for b in blocks]) for i in range(7))
+            sizes = np.array([len(b[0]) for b in blocks])
+            local = np.array([b[7] for b in blocks])
+            events = (np.cumsum(sizes) - sizes + local)[local >= 0]
         scale = st.barrier(t)
-        bad = np.flatnonzero(~(m > 0))
-        if bad.size:
-            self.violation("m_positive", t[bad[0]], m[bad[0]])
-        check = np.ones(k, bool)
-        if event_index_in_block is not None and tr.family == "cetc":
-            check[event_index_in_block] = False  # CETC's event sample is where Gamma crossed
-        tol = 1e-9 * scale
-        bad = np.flatnonzero(check & (gamma > tol))
-        if bad.size:
-            self.violation("gamma_nonpositive", t[bad[0]], gamma[bad[0]])
+        found = self._violations("m_positive", t, m, np.flatnonzero(~(m > 0)))
+        above = gamma > 1e-9 * scale
+        if tr.family == "cetc":
+            above[events] = False  # CETC's event sample is where Gamma crossed
+        found += self._violations("gamma_nonpositive", t, gamma, np.flatnonzero(above))
         if not tr.robust:
-            bad = np.flatnonzero(st.above_barrier(t, W))
-            if bad.size:
-                self.violation("barrier", t[bad[0]], W[bad[0]])
-        if res.event and len(tr.events) >= 2:
-            dwell = tr.events[-1][0] - tr.events[-2][0]
-            if dwell < tr.min_dwell_bound - self.tol_dwell:
-                self.violation("dwell", tr.events[-1][0], dwell)
-        idx = np.arange(self.seen, self.seen + k)
-        pick = np.flatnonzero(idx % self.every == 0)
-        if event_index_in_block is not None:
-            pick = np.union1d(pick, [event_index_in_block])
-        self.seen += k
-        if pick.size:
-            r = self.rows
-            r["t"].append(t[pick]); r["norm_u"].append(np.sqrt(s.nu2[pick]))
-            r["V"].append(st.lyapunov(s.nw2[pick], m[pick])); r["W"].append(W[pick]); r["m"].append(m[pick])
-            r["d2"].append(res.d[pick] ** 2); r["gamma"].append(gamma[pick]); r["barrier"].append(scale[pick])
+            found += self._violations("barrier", t, W, np.flatnonzero(st.above_barrier(t, W)))
+        self._list(found)
+        pick = np.zeros(len(t), bool)
+        pick[(-self.seen) % self.every::self.every] = True
+        pick[events] = True
+        self.seen += len(t)
+        r = self.rows
+        r["t"].append(t[pick]); r["norm_u"].append(np.sqrt(nu2[pick]))
+        r["V"].append(st.lyapunov(nw2[pick], m[pick])); r["W"].append(W[pick]); r["m"].append(m[pick])
+        r["d2"].append(d[pick] ** 2); r["gamma"].append(gamma[pick]); r["barrier"].append(scale[pick])
+
+    def _check_dwell(self) -> None:
+        tr = self.trigger
+        times = np.array([e[0] for e in tr.events[self._dwell_checked - 1:]])
+        if times.size >= 2:
+            dwell = np.diff(times)
+            bad = np.flatnonzero(dwell < tr.min_dwell_bound - self.tol_dwell)
+            self._list(self._violations("dwell", times[1:], dwell, bad))
+            self._dwell_checked = len(tr.events)
+
+    def _list(self, found: list) -> None:
+        for t, name, value in sorted(found, key=lambda v: v[0])[: self.MAX_LISTED - len(self.violations)]:
+            self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": t, "value": value})
 
     def traces(self) -> dict:
+        self.flush()
         return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.rows.items()}
 
 
@@ -162,7 +206,7 @@ def simulate(
     horizon: float = 500.0,
     dt: float = 0.001,
     sensor_period: float | None = None,
-    engine: str = "modal",
+    engine: str = DEFAULT_ENGINE,
     trace_dt: float = 0.05,
     progress: Callable[[float], None] | None = None,
 ) -> SimulationResult:
@@ -172,6 +216,8 @@ def simulate(
     sees a profile sample; events happen only at those samples.
     """
     require(np.isfinite(horizon) and horizon > 0, "simulation: horizon > 0", horizon=horizon)
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     model = PlantModel(design.plant, dt)
     sensor_period = dt if sensor_period is None else float(sensor_period)
     ratio = sensor_period / dt
@@ -193,12 +239,9 @@ def simulate(
     t_wall = time.perf_counter()
     trigger.start(F(0.0, u0))
     rec.block(F(0.0, u0), _first_result(trigger, F(0.0, u0)), 0)
-    if engine == "plain":
-        _run_plain(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
-    elif engine == "modal":
-        _run_modal(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
-    else:
-        raise ValueError(f"unknown engine {engine!r}; choose 'modal' or 'plain'")
+    run = {"blocks": run_blocks, "plain": _run_plain, "modal": _run_modal}[engine]
+    run(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
+    rec.flush()
     times = np.array([e[0] for e in trigger.events])
     inputs = np.array([e[1] for e in trigger.events])
     return SimulationResult(trigger.name.replace("-robust", ""), trigger.c, robust, float(horizon), float(dt),

@@ -99,9 +99,9 @@ class EventTrigger:
             if flips.size:
                 n = int(flips[0]) + 1
         mask = self._event_mask(s, d[:n], m[:n], W[:n], gamma[:n])
-        hits = np.flatnonzero(mask)
-        event = bool(hits.size)
-        last = int(hits[0]) if event else n - 1
+        first = int(np.argmax(mask))  # the first event sample, if any
+        event = bool(mask[first])
+        last = first if event else n - 1
         st.commit(s, last, m, W, g, update=event)
         if event:
             self.events.append((st.t, st.U))
@@ -146,7 +146,10 @@ class PerformanceBarrierPETC(EventTrigger):
         return np.abs(ratio - np.rint(ratio)) <= 1e-6
 
     def _event_mask(self, s, d, m, W, gamma):
-        return self.is_check_instant(s.t[: len(d)]) & (self.gamma_periodic(d, m, W) > 0)
+        mask = self.is_check_instant(s.t[: len(d)])
+        checks = np.flatnonzero(mask)
+        mask[checks] = self.gamma_periodic(d[checks], m[checks], W[checks]) > 0
+        return mask
 
 
 class PerformanceBarrierSTC(EventTrigger):
