@@ -65,15 +65,21 @@ class BlockPlant:
         Cw = (np.sqrt(functionals.grid.weights)[:, None] * functionals.transform[:, first:]) @ P
         G = Cw.T @ Cw  # ||w||^2 = z^T G z
         f = mp.fixed_per_input
+        G = 0.5 * (G + G.T)
         self.f, self.G, self.head = f, G, int(head)
         self.f_norm = float(np.linalg.norm(f))
         self.lin = np.column_stack([kz, psi, f, G @ f])  # int k u, u(1) and the cross terms with U f
         self.rest = self.lin.T @ f  # at z = f: int k u, u(1), ||u||^2, ||w||^2
-        n = np.arange(self.head + 1)
+        n = np.arange(2 * self.head + 1)
         self.powers = np.exp(np.outer(n, self.log_r))  # r^n
-        Fn = self.powers * f  # the step's deviation after n samples, r^n f
-        self.step_Gf = Fn @ G  # G r^n f
-        self.step_w = np.einsum("ij,ij->i", self.step_Gf, Fn)  # its ||w||^2 part
+        self.step = self.powers * f  # a unit input step's deviation after n samples, F_n = r^n f
+        GF = self.step @ G
+        self.step_pair_vectors = np.stack([self.step, GF], axis=1)  # [n] = F_n, G F_n
+        # [n] = (int k, u(1), <f, .>, <G f, .>) of F_n, ||F_n||^2, F_n^T G F_n
+        self.step_scalars = np.column_stack([self.step @ self.lin, np.einsum("ij,ij->i", self.step, self.step),
+                                             np.einsum("ij,ij->i", GF, self.step)])
+        # [n, p] = F_n . F_p, F_n^T G F_p for n <= head: two steps, p - n samples apart
+        self.step_pairs = np.stack([self.step[: self.head + 1] @ self.step.T, GF[: self.head + 1] @ self.step.T], axis=2)
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
@@ -113,78 +119,208 @@ class BlockPlant:
         idx = np.flatnonzero(size > floor)
         return int(idx[-1]) + 1 if idx.size else 0
 
-    def evaluate(self, U: float, a: np.ndarray, s: float, lo: int, hi: int) -> np.ndarray:
-        """Rows int k u, u(1), ||u||^2, ||w||^2 at block samples lo <= n < hi (lo >= 1)."""
-        e = a + s * self.f
-        floor = ROUNDING * ((abs(U) + abs(s)) * self.f_norm + math.sqrt(float(a @ a)))
-        lin = self.lin * np.array([1.0, 1.0, 2 * U, 2 * U])  # z_n = U f + R_n: 2 U f.R_n in ||u||^2, ||w||^2
+    def evaluate(self, U: float, b: np.ndarray, s1: float, L1: int, s: float, lo: int, hi: int) -> np.ndarray:
+        """Rows int k u, u(1), ||u||^2, ||w||^2 at block samples lo <= n < hi (lo >= 1).
+
+        The block's modal state at its start is U f + e, e = b + s1 F_L1 + s f: the
+        input steps s (at the block's start) and s1 (L1 <= head samples earlier) and
+        the older deviation b, decayed since.
+        """
         out = np.empty((4, hi - lo))
         at = 0
-        if lo <= self.head:  # the step's part of ||w||^2 from the tables, the old part on its kept modes
+        args = (np.array([U]), b[None], np.array([s1]), np.array([L1]), np.array([s]))
+        if lo <= self.head:
             mid = min(hi, self.head + 1)
-            R = self.powers[lo:mid] * e
-            out[:, :mid - lo] = lin.T @ R.T
-            out[2, :mid - lo] += _quadratic(R)
-            r = self._kept(np.abs(a) * np.maximum(self.powers[lo], self.powers[mid - 1]), floor)
-            Ra = self.powers[lo:mid, :r] * a[:r]  # r^n a
-            out[3, :mid - lo] += (_quadratic(Ra, self.G[:r, :r]) + 2 * s * np.einsum("ij,ij->i", Ra, self.step_Gf[lo:mid, :r])
-                                  + s * s * self.step_w[lo:mid])
+            out[:, : mid - lo] = self._head(*args, lo, np.array([mid - lo]))[:, :, 0]
             at, lo = mid - lo, mid
-        while lo < hi:  # geometric segments [lo, 2 lo): later ones keep fewer modes
-            end = min(hi, 2 * lo)
-            size = np.abs(e) * np.exp(self.log_r * np.where(self.log_r > 0, end - 1, lo))  # largest over it
-            r = max(1, self._kept(size, floor))
-            R = np.exp(np.arange(lo, end)[:, None] * self.log_r[:r]) * e[:r]
-            seg = out[:, at:at + end - lo]
-            seg[:] = lin[:r].T @ R.T
-            seg[2] += _quadratic(R)
-            seg[3] += _quadratic(R, self.G[:r, :r])
-            at, lo = at + end - lo, end
-        out += (self.rest * np.array([U, U, U * U, U * U]))[:, None]
+        if lo < hi:
+            E = (b + s1 * self.step[L1] + s * self.f)[None]
+            floor = self._floor(*args[:2], args[2], args[4])
+            while lo < hi:  # geometric segments [lo, 2 lo): later ones keep fewer modes
+                end = min(hi, 2 * lo, lo + self.TAIL_LENGTH)
+                out[:, at:at + end - lo] = self._direct(args[0], E, lo, np.array([end - lo]), floor)[:, :, 0]
+                at, lo = at + end - lo, end
         return out
+
+    def evaluate_many(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray,
+                      L: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate` (U[i], B[i], S1[i], L1[i], S[i], 1, L[i] + 1) for blocks i, concatenated.
+
+        Every L[i] <= head + TAIL_LENGTH; the blocks are evaluated together, the steps'
+        parts from the tables up to ``head`` samples, the whole deviation after that.
+        """
+        K, Lmax = len(L), int(L.max())
+        rows = np.empty((4, Lmax, K))
+        Lh = np.minimum(L, self.head)
+        rows[:, : int(Lh.max())] = self._head(U, B, S1, L1, S, 1, Lh)
+        longer = np.flatnonzero(L > self.head)
+        if longer.size:
+            Bl, S1l, Sl = B[longer], S1[longer], S[longer]
+            E = Bl + S1l[:, None] * self.step[L1[longer]] + Sl[:, None] * self.f
+            rows[:, self.head:, longer] = self._direct(U[longer], E, self.head + 1, L[longer] - self.head,
+                                                       self._floor(U[longer], Bl, S1l, Sl))
+        valid = np.arange(Lmax) < L[:, None]  # block-major order
+        return rows.transpose(0, 2, 1)[:, valid]
+
+    def _floor(self, U, b, s1, s):
+        """The size below which a mode's contribution is dropped."""
+        return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + np.sqrt(np.einsum("...j,...j->...", b, b)))
+
+    def _rows(self, U, lin, quad):
+        """(int k u, u(1), ||u||^2, ||w||^2) at z_n = U f + R_n from lin = lin . R_n and quad = (|R_n|^2, R_n^T G R_n)."""
+        k0, p0, f0, w0 = self.rest
+        return np.stack([U * k0 + lin[..., 0], U * p0 + lin[..., 1], U * U * f0 + 2 * U * lin[..., 2] + quad[..., 0],
+                         U * U * w0 + 2 * U * lin[..., 3] + quad[..., 1]])
+
+    def _head(self, U, B, S1, L1, S, lo, L):
+        """Rows (4, n, k) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
+
+        The deviation r^n e = r^n b + s1 F_{n+L1} + s F_n: the steps' parts from the
+        tables, the older part r^n b on its kept modes.
+        """
+        K, Lmax = len(L), int(L.max())
+        n = np.arange(lo, lo + Lmax)
+        later = n[:, None] + L1  # (n, k): samples since the earlier step
+        floor = self._floor(U, B, S1, S) + 1e-300
+        size = np.abs(B) * np.maximum(self.powers[lo], self.powers[lo + Lmax - 1]) / floor[:, None]
+        r = max(1, self._kept(size.max(axis=0), 1.0))
+        Rb = self.powers[lo:lo + Lmax, None, :r] * B[:, :r]  # (n, k, modes): r^n b
+        Rb2 = Rb.reshape(-1, r)
+        pairs = self.step_pair_vectors[:, :, :r]
+        Xn = np.einsum("ikr,icr->ikc", Rb, pairs[lo:lo + Lmax])  # F_n . r^n b, G F_n . r^n b
+        Xl = np.einsum("ikr,ikcr->ikc", Rb, pairs[later])  # the same with F_{n+L1}
+        Sn, Sl = self.step_scalars[lo:lo + Lmax, None], self.step_scalars[later]
+        # lin . (r^n b + s1 F_{n+L1} + s F_n)
+        lin = (Rb2 @ self.lin[:r]).reshape(Lmax, K, 4) + S1[:, None] * Sl[..., :4] + S[:, None] * Sn[..., :4]
+        quad = (np.stack([np.einsum("ij,ij->i", Rb2, Rb2), _quadratic(Rb2, self.G[:r, :r])], axis=1).reshape(Lmax, K, 2)
+                + (S1 * S1)[:, None] * Sl[..., 4:] + (S * S)[:, None] * Sn[..., 4:]
+                + 2 * S1[:, None] * Xl + 2 * S[:, None] * Xn + 2 * (S * S1)[:, None] * self.step_pairs[n[:, None], later])
+        return self._rows(U, lin, quad)
+
+    TAIL_LENGTH, TAIL_MODES = 4096, 24
+    """Past the head, segments use a table of r^j for j < TAIL_LENGTH on the first TAIL_MODES modes."""
+
+    def _tail_powers(self) -> np.ndarray:
+        if not hasattr(self, "_tail_table"):
+            table = np.exp(np.outer(np.arange(self.TAIL_LENGTH), self.log_r[: self.TAIL_MODES]))
+            table.flags.writeable = False
+            self._tail_table = table
+        return self._tail_table
+
+    def _direct(self, U, E, lo, L, floor):
+        """Rows (4, n, k) for deviations E[k] at samples lo <= n < lo + max(L), max(L) <= TAIL_LENGTH.
+
+        Past the head few modes are left: r^n e on the kept ones, and one product
+        with (lin | G) gives the linear parts and G r^n e.
+        """
+        K, Lmax = len(L), int(L.max())
+        size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + Lmax - 1, lo)) / (floor[:, None] + 1e-300)
+        r = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
+        base = E[:, :r] * np.exp(self.log_r[:r] * lo)
+        table = self._tail_powers()
+        if r <= table.shape[1]:
+            R = table[:Lmax, None, :r] * base
+        else:
+            R = np.exp(np.arange(Lmax)[:, None, None] * self.log_r[:r]) * base
+        R2 = R.reshape(-1, r)
+        Y = R2 @ np.concatenate([self.lin[:r], self.G[:r, :r]], axis=1)
+        quad = np.stack([np.einsum("ij,ij->i", R2, R2), np.einsum("ij,ij->i", Y[:, 4:], R2)], axis=1)
+        return self._rows(U, Y[:, :4].reshape(Lmax, K, 4), quad.reshape(Lmax, K, 2))
 
     def decay(self, e: np.ndarray, n: int) -> np.ndarray:
         """r^n e: a deviation after n samples."""
-        return e * np.exp(self.log_r * n)
+        return e * (self.powers[n] if n < len(self.powers) else np.exp(self.log_r * n))
+
+    def next_block(self, block: tuple, L: int, U_new: float | None = None) -> tuple:
+        """The block that starts with an event L samples into ``block`` setting the input U_new.
+
+        Blocks are (start sample, U, b, s1, L1, s), deviation b + s1 F_L1 + s f at the start
+        (see :meth:`evaluate`). Without U_new the input is int k u at that sample, computed
+        from the closed form (an event an engine guesses ahead).
+        """
+        start, U, b, s1, L1, s = block
+        older = self.decay(b + s1 * self.step[L1] if s1 else b, L)
+        if U_new is None:
+            a = older + s * self.decay(self.f, L)
+            U_new = U * float(self.rest[0]) + float(self.lin[:, 0] @ a)
+        if L <= self.head:
+            return (start + L, U_new, older, s, L, U - U_new)
+        return (start + L, U_new, older + s * self.decay(self.f, L), 0.0, 0, U - U_new)
 
 
 def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec, u0: np.ndarray,
                n_samples: int, stride: int, period: float,
-               progress: Callable[[float], None] | None = None, *, head: int = 128, max_chunk: int = 16384) -> None:
+               progress: Callable[[float], None] | None = None, *, head: int = 128, max_chunk: int = 16384,
+               max_ahead: int = 64) -> None:
     """Run ``trigger`` from its first event (already taken at t = 0) to sample ``n_samples``.
 
-    Each block (one held input) is evaluated in chunks: self-triggered cells
-    straight to their scheduled sample, the others in growing chunks until the
-    trigger reports an event; a robust trigger whose max{0, W} branch flips
-    consumes only up to the flip, and the block continues from there.
+    Each block (one held input) is evaluated in chunks: the event-triggered cells
+    in growing chunks until the trigger reports an event; a robust trigger whose
+    max{0, W} branch flips consumes only up to the flip, and the block continues
+    from there. Self-triggered cells go straight to their scheduled sample and,
+    with the trigger's guess of the next intervals, evaluate up to ``max_ahead``
+    short blocks ahead in one go (the state chain is exact given the guessed event
+    samples; the trigger decides each block and stops at the first wrong guess).
     """
     bp = BlockPlant.cached(model, F, stride, head)
     U = trigger.U
-    a, s = bp.encode(u0), -U  # before t = 0 the rest state is that of U = 0
-    start, k = 0, 0  # global index of the block's start sample; samples of the block consumed
-    guess = head
-    while start + k < n_samples:
+    block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
+    k = 0  # samples of the block consumed
+    guess, ahead, trend = head, 8, 0.0
+    while block[0] + k < n_samples:
+        start = block[0]
         left = n_samples - start
         known = trigger.next_event_time()
-        if known is not None:
-            hi = math.ceil(known / period - 1e-9) - start if math.isfinite(known) else left
-        elif k < head:
-            hi = max(guess, head)
-        else:
-            hi = k + min(max(k, head), max_chunk)
-        hi = min(max(hi, k + 1), left)
         lo = k + 1
-        ku, u1, nu2, nw2 = bp.evaluate(U, a, s, lo, hi + 1)
-        samples = Samples((start + np.arange(lo, hi + 1)) * period, ku, u1, nu2, nw2)
-        res = trigger.process(samples)
-        rec.block(samples, res, res.consumed - 1 if res.event else None)
-        k += res.consumed
+        if known is None:
+            hi = max(guess, head) if k < head else k + min(max(k, head), max_chunk)
+        elif math.isfinite(known):
+            hi = math.ceil(known / period - 1e-9) - start
+        else:  # no further event scheduled
+            hi = k + max_chunk
+        hi = min(max(hi, lo), left)
+        out = bp.evaluate(*block[1:], lo, hi + 1)
+        blocks, ends = [block], [hi - k]
+        interval = trigger.expected_interval() if known is not None and hi < left else None
+        if interval is not None and ahead > 1 and math.isfinite(interval):
+            lengths, when, at = [], known, start + hi
+            while len(lengths) < ahead - 1:  # guessed event samples: the interval and its trend
+                when += interval + trend * (len(lengths) + 1)
+                nxt = min(math.ceil(when / period - 1e-9), n_samples)
+                if not at < nxt <= at + head + bp.TAIL_LENGTH or sum(lengths) + nxt - at > max_chunk:
+                    break
+                lengths.append(nxt - at)
+                at = nxt
+            if lengths:
+                L = hi
+                for n in lengths:
+                    blocks.append(bp.next_block(blocks[-1], L))
+                    L = n
+                chain = blocks[1:]
+                more = bp.evaluate_many(*(np.array([c[i] for c in chain]) for i in range(1, 6)), np.array(lengths))
+                out = np.concatenate([out, more], axis=1)
+                ends = list(np.cumsum([hi - k] + lengths))
+                out[0, np.array(ends[:-1]) - 1] = [c[1] for c in chain]  # int k u at each guessed event: the next input
+        ku, u1, nu2, nw2 = out
+        first = start + lo
+        samples = Samples((first + np.arange(out.shape[1])) * period, ku, u1, nu2, nw2)
+        before = interval
+        res = trigger.process(samples, ends if len(ends) > 1 else None)
+        rec.block(samples, res)
+        last = first + res.consumed - 1  # global index of the last consumed sample
+        if len(ends) > 1:
+            ahead = min(2 * ahead, max_ahead) if res.consumed == ends[-1] else max(2, ahead // 2)
+        # the block holding the last consumed sample (a guessed event sample ends its block)
+        block = next(c for i, c in enumerate(blocks) if i + 1 == len(blocks) or blocks[i + 1][0] >= last)
+        k = last - block[0]
         if res.event:
-            a = bp.decay(a + s * bp.f, k)
-            s, U = U - trigger.U, trigger.U
+            after = trigger.expected_interval()
+            if before is not None and after is not None and math.isfinite(after) and res.events:
+                trend = (after - before) / len(res.events)
+            block = bp.next_block(block, k, trigger.U)
             guess = k + k // 4
-            start, k = start + k, 0
+            k = 0
             if progress:
-                progress(start / n_samples)
+                progress(block[0] / n_samples)
     if progress:
         progress(1.0)

@@ -49,6 +49,11 @@ class Samples:
     def __getitem__(self, index) -> "Samples":
         return Samples(*(np.atleast_1d(getattr(self, f)[index]) for f in ("t", "ku", "u1", "nu2", "nw2")))
 
+    def window(self, start: int, stop: int) -> "Samples":
+        """Samples start..stop-1 (views)."""
+        return Samples(self.t[start:stop], self.ku[start:stop], self.u1[start:stop], self.nu2[start:stop],
+                       self.nw2[start:stop])
+
     def at(self, index: int) -> "Samples":
         """Sample ``index`` with scalar fields (for the per-sample formulas)."""
         return Samples(self.t[index], self.ku[index], self.u1[index], self.nu2[index], self.nw2[index])
@@ -148,39 +153,47 @@ class PerformanceState:
         phi2 = (D - phi1) / (a * D)
         return E, phi1 - phi2, phi2
 
-    def advance(self, s: Samples):
-        """Integrate m through the block ``s`` (input held at ``self.U``).
+    def advance(self, s: Samples, updates: np.ndarray | None = None):
+        """Integrate m through the samples ``s`` (input held at ``self.U``).
 
-        Returns (d, m, W, (g0, g1)) arrays at the block's samples, before any update.
-        Within one block the robust branch is the one at the block's start;
-        callers feed one sample at a time when W may change sign.
-        Evenly spaced samples (to 1e-9 relative) use the first interval's
-        weights throughout and one linear filter.
+        ``updates`` (increasing sample indices, optional): an input update at each of
+        them to U = int k u there (etcla), so that ``s`` runs through several
+        inter-event blocks (engines that evaluate blocks ahead).
+        Returns (d, m, W, (g0, g1)) arrays at the samples, before any update there.
+        The robust branch is the one at the start of ``s``: callers stop where W
+        changes sign. Evenly spaced samples (to 1e-9 relative) use the first
+        interval's weights throughout and one linear filter.
         """
         p = self.p
         c_eff = self._c_eff(self.W)
         a = p.eta + c_eff
-        d = self.U - s.ku
+        n = len(s)
+        if updates is None or not len(updates):
+            d = self.U - s.ku
+        else:
+            held = np.concatenate([[self.U], s.ku[updates]])
+            d = np.repeat(held, np.diff(np.concatenate([[0], updates + 1, [n]]))) - s.ku
         g0, g1 = self.forcing(s, d)
         g = g0 + c_eff * g1
-        g_start = self.g_prev[0] + c_eff * self.g_prev[1]
-        n = len(s)
+        g_before = np.concatenate([[self.g_prev[0] + c_eff * self.g_prev[1]], g[:-1]])
+        if updates is not None and len(updates):
+            after = updates[updates + 1 < n]  # g just after each update: d = 0 there
+            r0, r1 = self.forcing(Samples(*(getattr(s, f)[after] for f in ("t", "ku", "u1", "nu2", "nw2"))), 0.0)
+            g_before[after + 1] = r0 + c_eff * r1
         D0 = float(s.t[0]) - self.t
         if n > 1:
             D = np.diff(s.t)
             uniform = D.max() - D0 <= 1e-9 * abs(D0) and D0 - D.min() <= 1e-9 * abs(D0)
         if n == 1 or uniform:
             E, w0, w1 = self.interval_weights(a, D0)
-            drive = w1 * g
-            drive[0] += w0 * g_start
+            drive = w0 * g_before + w1 * g
             if n > 1:
-                drive[1:] += w0 * g[:-1]
                 m, _ = lfilter([1.0], [1.0, -E], drive, zi=[E * self.m])
             else:
                 m = E * self.m + drive
         else:
             E, w0, w1 = self.interval_weights(a, np.concatenate([[D0], D]))
-            drive = w1 * g + w0 * np.concatenate([[g_start], g[:-1]])
+            drive = w0 * g_before + w1 * g
             m = np.empty(n)
             prev = self.m
             for i in range(n):

@@ -129,11 +129,15 @@ class _Recorder:
         first = bad[: self.MAX_LISTED]
         return [(float(t[i]), name, float(values[i])) for i in first]
 
-    def block(self, s: Samples, res, event_index_in_block: int | None):
-        """Record the ``res.consumed`` samples of ``s`` the trigger consumed; an event at ``event_index_in_block``."""
+    def block(self, s: Samples, res, event_index_in_block: int | None = None):
+        """Record the ``res.consumed`` samples of ``s`` the trigger consumed, with its events
+        (``res.events``, else one at ``event_index_in_block``)."""
         k = res.consumed
-        block = (s.t[:k], s.nu2[:k], s.nw2[:k], res.m, res.W, res.d, res.gamma,
-                 -1 if event_index_in_block is None else int(event_index_in_block))
+        if res.events is not None:
+            local = np.asarray(res.events, dtype=int)
+        else:
+            local = np.array([] if event_index_in_block is None else [event_index_in_block], dtype=int)
+        block = (s.t[:k], s.nu2[:k], s.nw2[:k], res.m, res.W, res.d, res.gamma, local)
         if k >= self.FLUSH_SAMPLES // 16:  # large enough to check on its own
             self.flush()
             self._check([block])
@@ -153,13 +157,11 @@ class _Recorder:
     def _check(self, blocks: list) -> None:
         tr, st = self.trigger, self.trigger.state
         if len(blocks) == 1:
-            t, nu2, nw2, m, W, d, gamma, local = blocks[0]
-            events = np.array([local] if local >= 0 else [], dtype=int)
+            t, nu2, nw2, m, W, d, gamma, events = blocks[0]
         else:
             t, nu2, nw2, m, W, d, gamma = (np.concatenate([b[i] for b in blocks]) for i in range(7))
-            sizes = np.array([len(b[0]) for b in blocks])
-            local = np.array([b[7] for b in blocks])
-            events = (np.cumsum(sizes) - sizes + local)[local >= 0]
+            offsets = np.cumsum([0] + [len(b[0]) for b in blocks[:-1]])
+            events = np.concatenate([b[7] + o for b, o in zip(blocks, offsets)])
         scale = st.barrier(t)
         found = self._violations("m_positive", t, m, np.flatnonzero(~(m > 0)))
         above = gamma > 1e-9 * scale

@@ -9,6 +9,7 @@ the regular trigger (Remark 5); ``robust`` uses max{0, W} (mgwd), (ggld).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,8 @@ class BlockResult:
     m: np.ndarray
     W: np.ndarray
     gamma: np.ndarray
+    events: list | None = None
+    """Indices of every event in the consumed samples (several when blocks were evaluated ahead)."""
 
 
 class EventTrigger:
@@ -75,6 +78,10 @@ class EventTrigger:
         """When the next event is already known (self-triggered), else None."""
         return None
 
+    def expected_interval(self) -> float | None:
+        """A guess of the interval after the next event, for engines that evaluate blocks ahead (else None)."""
+        return None
+
     def start(self, s0: Samples) -> float:
         U = self.state.start(s0)
         self.events = [(self.state.t, U)]
@@ -87,27 +94,47 @@ class EventTrigger:
     def _on_event(self, s: Samples, index: int) -> None:
         """Hook run after an update at ``s[index]``."""
 
-    def process(self, s: Samples) -> BlockResult:
-        """Consume ``s`` up to and including its first event (or all of it)."""
+    def process(self, s: Samples, ends: Sequence[int] | None = None) -> BlockResult:
+        """Consume ``s`` up to and including its first event (or all of it).
+
+        ``ends`` (increasing, the last one len(s)), for engines that evaluate
+        blocks ahead: ``s`` runs through blocks s[ends[i-1]:ends[i]], each guessed to
+        end with an event whose update (U = int k u there) the next block was
+        computed under. Each block is decided as if fed on its own; consumption stops
+        after the first block that does not end with its first event, since the samples
+        after it were computed under a wrong input.
+        """
         st = self.state
-        d, m, W, g = st.advance(s)
-        gamma = st.gamma_continuous(d, m, W)
         n = len(s)
+        ends = [n] if ends is None else [int(e) for e in ends]
+        d, m, W, g = st.advance(s, np.asarray(ends[:-1]) - 1 if len(ends) > 1 else None)
+        gamma = st.gamma_continuous(d, m, W)
         if st.robust:
             # the max{0,W} branch of an interval is the one at its start: stop where it flips
             flips = np.flatnonzero((W < 0) != (st.W < 0))
             if flips.size:
                 n = int(flips[0]) + 1
-        mask = self._event_mask(s, d[:n], m[:n], W[:n], gamma[:n])
-        first = int(np.argmax(mask))  # the first event sample, if any
-        event = bool(mask[first])
-        last = first if event else n - 1
-        st.commit(s, last, m, W, g, update=event)
-        if event:
+        events: list[int] = []
+        start = 0
+        for end in ends:
+            stop = min(end, n)
+            mask = self._event_mask(s.window(start, stop), d[start:stop], m[start:stop], W[start:stop],
+                                    gamma[start:stop])
+            first = int(np.argmax(mask))  # the first event sample, if any
+            if not mask[first]:
+                st.commit(s, stop - 1, m, W, g, update=False)
+                start = stop
+                break
+            last = start + first
+            st.commit(s, last, m, W, g, update=True)
             self.events.append((st.t, st.U))
             self._on_event(s, last)
-        k = last + 1
-        return BlockResult(k, event, d[:k], m[:k], W[:k], gamma[:k])
+            events.append(last)
+            start = last + 1
+            if start != end or end >= n:
+                break
+        return BlockResult(start, bool(events) and events[-1] == start - 1, d[:start], m[:start], W[:start],
+                           gamma[:start], events)
 
 
 class PerformanceBarrierCETC(EventTrigger):
@@ -165,6 +192,7 @@ class PerformanceBarrierSTC(EventTrigger):
     def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
         super().__init__(design, c, robust)
         self.scheduled = 0.0
+        self.interval: float | None = None
 
     def self_trigger_interval(self, nu2: float, m: float, W: float) -> float:
         """G^p = max{tau, tau_check} from (cvbsq), (aacbnm) with H = (aasder) ||u||^2."""
@@ -183,9 +211,14 @@ class PerformanceBarrierSTC(EventTrigger):
     def next_event_time(self) -> float | None:
         return self.scheduled
 
+    def expected_interval(self) -> float | None:
+        """The last scheduled interval (the schedule changes slowly; :meth:`process` checks every guess)."""
+        return self.interval
+
     def _on_event(self, s, index):
         base = self.state.t if len(self.events) == 1 else self.scheduled
-        self.scheduled = base + self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
+        self.interval = self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
+        self.scheduled = base + self.interval
 
     def _event_mask(self, s, d, m, W, gamma):
         tol = 1e-9 * max(1.0, abs(self.scheduled))
