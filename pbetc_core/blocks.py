@@ -266,14 +266,14 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
     U = trigger.U
     block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
     k = 0  # samples of the block consumed
-    guess, ahead, trend = head, 8, 0.0
+    guess, ahead, growth = head, 8, 1.0
     while block[0] + k < n_samples:
         start = block[0]
         left = n_samples - start
         known = trigger.next_event_time()
         lo = k + 1
         if known is None:
-            hi = max(guess, head) if k < head else k + min(max(k, head), max_chunk)
+            hi = guess if k < guess else k + min(max(k // 4, head), max_chunk)  # a little past the last dwell, then +25%
         elif math.isfinite(known):
             hi = math.ceil(known / period - 1e-9) - start
         else:  # no further event scheduled
@@ -281,13 +281,14 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
         hi = min(max(hi, lo), left)
         out = bp.evaluate(*block[1:], lo, hi + 1)
         blocks, ends = [block], [hi - k]
-        interval = trigger.expected_interval() if known is not None and hi < left else None
-        if interval is not None and ahead > 1 and math.isfinite(interval):
-            lengths, when, at = [], known, start + hi
-            while len(lengths) < ahead - 1:  # guessed event samples: the interval and its trend
-                when += interval + trend * (len(lengths) + 1)
+        before = trigger.expected_interval() if known is not None and hi < left else None
+        if before is not None and ahead > 1 and math.isfinite(before):
+            lengths, when, at, interval = [], known, start + hi, before
+            while len(lengths) < ahead - 1:  # guessed event samples: the interval, growing as lately
+                interval *= growth
+                when += interval
                 nxt = min(math.ceil(when / period - 1e-9), n_samples)
-                if not at < nxt <= at + head + bp.TAIL_LENGTH or sum(lengths) + nxt - at > max_chunk:
+                if not at < nxt <= at + head + bp.TAIL_LENGTH or sum(lengths) + nxt - at > max_chunk // 4:
                     break
                 lengths.append(nxt - at)
                 at = nxt
@@ -304,7 +305,6 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
         ku, u1, nu2, nw2 = out
         first = start + lo
         samples = Samples((first + np.arange(out.shape[1])) * period, ku, u1, nu2, nw2)
-        before = interval
         res = trigger.process(samples, ends if len(ends) > 1 else None)
         rec.block(samples, res)
         last = first + res.consumed - 1  # global index of the last consumed sample
@@ -316,9 +316,9 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
         if res.event:
             after = trigger.expected_interval()
             if before is not None and after is not None and math.isfinite(after) and res.events:
-                trend = (after - before) / len(res.events)
+                growth = (after / before) ** (1.0 / len(res.events)) if before > 0 and after > 0 else 1.0
             block = bp.next_block(block, k, trigger.U)
-            guess = k + k // 4
+            guess = k + k // 16 + 16
             k = 0
             if progress:
                 progress(block[0] / n_samples)
