@@ -83,6 +83,7 @@ class BlockPlant:
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
+        self._layouts: dict = {}
 
     _cache: "OrderedDict[bytes, BlockPlant]" = OrderedDict()
     CACHE_SIZE = 4
@@ -126,21 +127,21 @@ class BlockPlant:
         input steps s (at the block's start) and s1 (L1 <= head samples earlier) and
         the older deviation b, decayed since.
         """
-        out = np.empty((4, hi - lo))
+        out = np.empty((4, 1, hi - lo))
         at = 0
         args = (np.array([U]), b[None], np.array([s1]), np.array([L1]), np.array([s]))
         if lo <= self.head:
             mid = min(hi, self.head + 1)
-            out[:, : mid - lo] = self._head(*args, lo, np.array([mid - lo]))[:, :, 0]
+            out[:, :, : mid - lo] = self._head(*args, lo, np.array([mid - lo]))
             at, lo = mid - lo, mid
         if lo < hi:
             E = (b + s1 * self.step[L1] + s * self.f)[None]
             floor = self._floor(*args[:2], args[2], args[4])
-            while lo < hi:  # geometric segments [lo, 2 lo): later ones keep fewer modes
-                end = min(hi, 2 * lo, lo + self.TAIL_LENGTH)
-                out[:, at:at + end - lo] = self._direct(args[0], E, lo, np.array([end - lo]), floor)[:, :, 0]
+            while lo < hi:  # segments [lo, 2 lo) (at least 1024 long): later ones keep fewer modes
+                end = min(hi, max(2 * lo, lo + 1024), lo + self.TAIL_LENGTH)
+                out[:, :, at:at + end - lo] = self._direct(args[0], E, lo, end - lo, floor)
                 at, lo = at + end - lo, end
-        return out
+        return out[:, 0]
 
     def evaluate_many(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray,
                       L: np.ndarray) -> np.ndarray:
@@ -150,82 +151,110 @@ class BlockPlant:
         parts from the tables up to ``head`` samples, the whole deviation after that.
         """
         K, Lmax = len(L), int(L.max())
-        rows = np.empty((4, Lmax, K))
+        rows = np.empty((4, K, Lmax))
         Lh = np.minimum(L, self.head)
-        rows[:, : int(Lh.max())] = self._head(U, B, S1, L1, S, 1, Lh)
+        rows[:, :, : int(Lh.max())] = self._head(U, B, S1, L1, S, 1, Lh)
         longer = np.flatnonzero(L > self.head)
         if longer.size:
             Bl, S1l, Sl = B[longer], S1[longer], S[longer]
             E = Bl + S1l[:, None] * self.step[L1[longer]] + Sl[:, None] * self.f
-            rows[:, self.head:, longer] = self._direct(U[longer], E, self.head + 1, L[longer] - self.head,
+            rows[:, longer, self.head:] = self._direct(U[longer], E, self.head + 1, Lmax - self.head,
                                                        self._floor(U[longer], Bl, S1l, Sl))
-        valid = np.arange(Lmax) < L[:, None]  # block-major order
-        return rows.transpose(0, 2, 1)[:, valid]
+        return rows[:, np.arange(Lmax) < L[:, None]]
 
     def _floor(self, U, b, s1, s):
         """The size below which a mode's contribution is dropped."""
         return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + np.sqrt(np.einsum("...j,...j->...", b, b)))
 
-    def _rows(self, U, lin, quad):
-        """(int k u, u(1), ||u||^2, ||w||^2) at z_n = U f + R_n from lin = lin . R_n and quad = (|R_n|^2, R_n^T G R_n)."""
-        k0, p0, f0, w0 = self.rest
-        return np.stack([U * k0 + lin[..., 0], U * p0 + lin[..., 1], U * U * f0 + 2 * U * lin[..., 2] + quad[..., 0],
-                         U * U * w0 + 2 * U * lin[..., 3] + quad[..., 1]])
-
     def _head(self, U, B, S1, L1, S, lo, L):
-        """Rows (4, n, k) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
+        """Rows (4, k, n) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
 
         The deviation r^n e = r^n b + s1 F_{n+L1} + s F_n: the steps' parts from the
         tables, the older part r^n b on its kept modes.
         """
         K, Lmax = len(L), int(L.max())
         n = np.arange(lo, lo + Lmax)
-        later = n[:, None] + L1  # (n, k): samples since the earlier step
+        later = L1[:, None] + n  # (k, n): samples since the earlier step
         floor = self._floor(U, B, S1, S) + 1e-300
         size = np.abs(B) * np.maximum(self.powers[lo], self.powers[lo + Lmax - 1]) / floor[:, None]
         r = max(1, self._kept(size.max(axis=0), 1.0))
-        Rb = self.powers[lo:lo + Lmax, None, :r] * B[:, :r]  # (n, k, modes): r^n b
+        Rb = self.powers[lo:lo + Lmax, :r] * B[:, None, :r]  # (k, n, modes): r^n b
         Rb2 = Rb.reshape(-1, r)
         pairs = self.step_pair_vectors[:, :, :r]
-        Xn = np.einsum("ikr,icr->ikc", Rb, pairs[lo:lo + Lmax])  # F_n . r^n b, G F_n . r^n b
-        Xl = np.einsum("ikr,ikcr->ikc", Rb, pairs[later])  # the same with F_{n+L1}
-        Sn, Sl = self.step_scalars[lo:lo + Lmax, None], self.step_scalars[later]
+        Xn = np.einsum("kir,icr->kic", Rb, pairs[lo:lo + Lmax])  # F_n . r^n b, G F_n . r^n b
+        Xl = np.einsum("kir,kicr->kic", Rb, pairs[later])  # the same with F_{n+L1}
+        Sn, Sl = self.step_scalars[lo:lo + Lmax], self.step_scalars[later]
+        S1c, Sc = S1[:, None, None], S[:, None, None]
         # lin . (r^n b + s1 F_{n+L1} + s F_n)
-        lin = (Rb2 @ self.lin[:r]).reshape(Lmax, K, 4) + S1[:, None] * Sl[..., :4] + S[:, None] * Sn[..., :4]
-        quad = (np.stack([np.einsum("ij,ij->i", Rb2, Rb2), _quadratic(Rb2, self.G[:r, :r])], axis=1).reshape(Lmax, K, 2)
-                + (S1 * S1)[:, None] * Sl[..., 4:] + (S * S)[:, None] * Sn[..., 4:]
-                + 2 * S1[:, None] * Xl + 2 * S[:, None] * Xn + 2 * (S * S1)[:, None] * self.step_pairs[n[:, None], later])
-        return self._rows(U, lin, quad)
+        lin = (Rb2 @ self.lin[:r]).reshape(K, Lmax, 4) + S1c * Sl[..., :4] + Sc * Sn[:, :4]
+        quad = (np.stack([np.einsum("ij,ij->i", Rb2, Rb2), _quadratic(Rb2, self.G[:r, :r])], axis=1).reshape(K, Lmax, 2)
+                + S1c * S1c * Sl[..., 4:] + Sc * Sc * Sn[:, 4:] + 2 * S1c * Xl + 2 * Sc * Xn
+                + 2 * (Sc * S1c) * self.step_pairs[n, later])
+        k0, p0, f0, w0 = self.rest
+        Uc = U[:, None]
+        return np.stack([Uc * k0 + lin[..., 0], Uc * p0 + lin[..., 1], Uc * Uc * f0 + 2 * Uc * lin[..., 2] + quad[..., 0],
+                         Uc * Uc * w0 + 2 * Uc * lin[..., 3] + quad[..., 1]])
 
-    TAIL_LENGTH, TAIL_MODES = 4096, 24
-    """Past the head, segments use a table of r^j for j < TAIL_LENGTH on the first TAIL_MODES modes."""
+    TAIL_LENGTH, TAIL_MODES = 4096, 20
+    """Past the head, segments of up to TAIL_LENGTH samples read a table of powers on the first TAIL_MODES modes."""
 
-    def _tail_powers(self) -> np.ndarray:
-        if not hasattr(self, "_tail_table"):
-            table = np.exp(np.outer(np.arange(self.TAIL_LENGTH), self.log_r[: self.TAIL_MODES]))
+    def _tail_layout(self, m: int) -> tuple:
+        """Rows of the power table: 1, then for each mode i: r_i^j and (r_i r_k)^j for k <= i.
+
+        With m modes the first 1 + m (m + 3)/2 rows hold every power a segment needs, so
+        that the four rows on a segment are one product of coefficients with the table.
+        Returns the rows of r_i^j, of (r_i r_k)^j, i, k, the rows with k = i, and the
+        ||w||^2 weight of each pair, (2 - [i = k]) G_ik.
+        """
+        if m not in self._layouts:
+            i, k = np.tril_indices(m)  # pairs k <= i, ordered by i
+            lin_rows = 1 + np.arange(m) * (np.arange(m) + 3) // 2
+            pair_rows = lin_rows[i] + 1 + k
+            self._layouts[m] = (lin_rows, pair_rows, i, k, pair_rows[i == k], np.where(i == k, 1.0, 2.0) * self.G[i, k])
+        return self._layouts[m]
+
+    def _tail_table(self) -> tuple:
+        if not hasattr(self, "_tail"):
+            M = min(self.TAIL_MODES, len(self.f))
+            lin_rows, pair_rows, i, k = self._tail_layout(M)[:4]
+            rates = np.zeros(1 + M * (M + 3) // 2)
+            rates[lin_rows] = self.log_r[:M]
+            rates[pair_rows] = self.log_r[i] + self.log_r[k]
+            table = np.exp(np.outer(rates, np.arange(self.TAIL_LENGTH)))
             table.flags.writeable = False
-            self._tail_table = table
-        return self._tail_table
+            self._tail = (M, table)
+        return self._tail
 
     def _direct(self, U, E, lo, L, floor):
-        """Rows (4, n, k) for deviations E[k] at samples lo <= n < lo + max(L), max(L) <= TAIL_LENGTH.
+        """Rows (4, k, n) for deviations E[k] at samples lo <= n < lo + L, L <= TAIL_LENGTH.
 
-        Past the head few modes are left: r^n e on the kept ones, and one product
-        with (lin | G) gives the linear parts and G r^n e.
+        Past the head few modes are left. With c = r^lo e on the m kept modes, the rows
+        are sums of c_i r_i^j (int k u, u(1), the cross terms with U f) and of
+        c_i c_k (r_i r_k)^j (||u||^2, ||w||^2 = z^T G z): one product of the
+        coefficients with the table of powers (built for this segment if m > TAIL_MODES).
         """
-        K, Lmax = len(L), int(L.max())
-        size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + Lmax - 1, lo)) / (floor[:, None] + 1e-300)
-        r = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
-        base = E[:, :r] * np.exp(self.log_r[:r] * lo)
-        table = self._tail_powers()
-        if r <= table.shape[1]:
-            R = table[:Lmax, None, :r] * base
+        K = len(U)
+        size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + L - 1, lo)) / (floor[:, None] + 1e-300)
+        m = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
+        M, table = self._tail_table()
+        lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
+        n_rows = 1 + m * (m + 3) // 2
+        if m > M:  # too many modes for the table: its rows for this segment
+            rates = np.zeros(n_rows)
+            rates[lin_rows] = self.log_r[:m]
+            rates[pair_rows] = self.log_r[i] + self.log_r[k]
+            powers = np.exp(np.outer(rates, np.arange(L)))
         else:
-            R = np.exp(np.arange(Lmax)[:, None, None] * self.log_r[:r]) * base
-        R2 = R.reshape(-1, r)
-        Y = R2 @ np.concatenate([self.lin[:r], self.G[:r, :r]], axis=1)
-        quad = np.stack([np.einsum("ij,ij->i", R2, R2), np.einsum("ij,ij->i", Y[:, 4:], R2)], axis=1)
-        return self._rows(U, Y[:, :4].reshape(Lmax, K, 4), quad.reshape(Lmax, K, 2))
+            powers = table[:n_rows, :L]
+        c = E[:, :m] * np.exp(self.log_r[:m] * lo)  # (k, modes)
+        C = np.zeros((K, 4, n_rows))
+        C[:, :, 0] = self.rest * np.stack([U, U, U * U, U * U], axis=1)
+        C[:, :, lin_rows] = (c[:, :, None] * self.lin[:m]).transpose(0, 2, 1)
+        C[:, 2:, lin_rows] *= 2 * U[:, None, None]
+        cross = c[:, i] * c[:, k]
+        C[:, 3, pair_rows] = weight * cross
+        C[:, 2, diagonal] = c * c
+        return (C.reshape(4 * K, n_rows) @ powers).reshape(K, 4, L).transpose(1, 0, 2)
 
     def decay(self, e: np.ndarray, n: int) -> np.ndarray:
         """r^n e: a deviation after n samples."""
