@@ -166,6 +166,25 @@ class BlockPlant:
         """The size below which a mode's contribution is dropped."""
         return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + np.sqrt(np.einsum("...j,...j->...", b, b)))
 
+    def _power_table(self, m: int, columns: np.ndarray) -> np.ndarray:
+        """Rows 1, r_i^n, (r_i r_k)^n (see :meth:`_tail_layout`) for m modes at sample offsets ``columns``."""
+        lin_rows, pair_rows, i, k = self._tail_layout(m)[:4]
+        rates = np.zeros(1 + m * (m + 3) // 2)
+        rates[lin_rows] = self.log_r[:m]
+        rates[pair_rows] = self.log_r[i] + self.log_r[k]
+        return np.exp(np.outer(rates, columns))
+
+    def _coefficients(self, U, c, m):
+        """(k, 4, rows): the rows' coefficients on 1, c_i r_i^n and c_i c_k (r_i r_k)^n (z_n = U f + r^n c)."""
+        lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
+        C = np.zeros((len(U), 4, 1 + m * (m + 3) // 2))
+        C[:, :, 0] = self.rest * np.stack([U, U, U * U, U * U], axis=1)
+        C[:, :, lin_rows] = (c[:, :, None] * self.lin[:m]).transpose(0, 2, 1)
+        C[:, 2:, lin_rows] *= 2 * U[:, None, None]
+        C[:, 3, pair_rows] = weight * (c[:, i] * c[:, k])
+        C[:, 2, diagonal] = c * c
+        return C
+
     def _head(self, U, B, S1, L1, S, lo, L):
         """Rows (4, k, n) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
 
@@ -216,11 +235,7 @@ class BlockPlant:
     def _tail_table(self) -> tuple:
         if not hasattr(self, "_tail"):
             M = min(self.TAIL_MODES, len(self.f))
-            lin_rows, pair_rows, i, k = self._tail_layout(M)[:4]
-            rates = np.zeros(1 + M * (M + 3) // 2)
-            rates[lin_rows] = self.log_r[:M]
-            rates[pair_rows] = self.log_r[i] + self.log_r[k]
-            table = np.exp(np.outer(rates, np.arange(self.TAIL_LENGTH)))
+            table = self._power_table(M, np.arange(self.TAIL_LENGTH))
             table.flags.writeable = False
             self._tail = (M, table)
         return self._tail
@@ -237,23 +252,9 @@ class BlockPlant:
         size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + L - 1, lo)) / (floor[:, None] + 1e-300)
         m = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
         M, table = self._tail_table()
-        lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
         n_rows = 1 + m * (m + 3) // 2
-        if m > M:  # too many modes for the table: its rows for this segment
-            rates = np.zeros(n_rows)
-            rates[lin_rows] = self.log_r[:m]
-            rates[pair_rows] = self.log_r[i] + self.log_r[k]
-            powers = np.exp(np.outer(rates, np.arange(L)))
-        else:
-            powers = table[:n_rows, :L]
-        c = E[:, :m] * np.exp(self.log_r[:m] * lo)  # (k, modes)
-        C = np.zeros((K, 4, n_rows))
-        C[:, :, 0] = self.rest * np.stack([U, U, U * U, U * U], axis=1)
-        C[:, :, lin_rows] = (c[:, :, None] * self.lin[:m]).transpose(0, 2, 1)
-        C[:, 2:, lin_rows] *= 2 * U[:, None, None]
-        cross = c[:, i] * c[:, k]
-        C[:, 3, pair_rows] = weight * cross
-        C[:, 2, diagonal] = c * c
+        powers = table[:n_rows, :L] if m <= M else self._power_table(m, np.arange(L))
+        C = self._coefficients(U, E[:, :m] * np.exp(self.log_r[:m] * lo), m)  # c = r^lo e
         return (C.reshape(4 * K, n_rows) @ powers).reshape(K, 4, L).transpose(1, 0, 2)
 
     def decay(self, e: np.ndarray, n: int) -> np.ndarray:
@@ -268,10 +269,13 @@ class BlockPlant:
         from the closed form (an event an engine guesses ahead).
         """
         start, U, b, s1, L1, s = block
-        older = self.decay(b + s1 * self.step[L1] if s1 else b, L)
+        if L + L1 < len(self.powers):  # r^L (b + s1 F_L1) = r^L b + s1 F_{L+L1}, from the tables
+            older = self.powers[L] * b + s1 * self.step[L + L1]
+        else:
+            older = self.decay(b + s1 * self.step[L1], L)
         if U_new is None:
-            a = older + s * self.decay(self.f, L)
-            U_new = U * float(self.rest[0]) + float(self.lin[:, 0] @ a)
+            step_k = self.step_scalars[L, 0] if L < len(self.powers) else float(self.lin[:, 0] @ self.decay(self.f, L))
+            U_new = U * float(self.rest[0]) + float(self.lin[:, 0] @ older) + s * step_k
         if L <= self.head:
             return (start + L, U_new, older, s, L, U - U_new)
         return (start + L, U_new, older + s * self.decay(self.f, L), 0.0, 0, U - U_new)
