@@ -30,6 +30,7 @@ from collections import OrderedDict
 from typing import Callable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .lyapunov import ProfileFunctionals, Samples
 from .model import PlantModel
@@ -295,6 +296,13 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
     short blocks ahead in one go (the state chain is exact given the guessed event
     samples; the trigger decides each block and stops at the first wrong guess).
     """
+    # the products here are small: a second BLAS thread costs more than it gains (on a shared 2-core
+    # machine it doubled the CPU time and, under load, the wall time), so BLAS runs on one thread
+    with threadpool_limits(1, user_api="blas"):
+        _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, max_chunk, max_ahead)
+
+
+def _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, max_chunk, max_ahead) -> None:
     bp = BlockPlant.cached(model, F, stride, head)
     U = trigger.U
     block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
