@@ -1,19 +1,33 @@
-"""``pbetc``: design, simulate and reproduce the paper from the command line."""
+"""``pbetc``: design, simulate and reproduce the paper from the command line.
+
+The core registers ``design``, ``simulate``, ``table`` and ``figures``; other
+packages add theirs through the ``pbetc.commands`` entry-point group (a callable
+taking the argparse sub-parsers), so the core never imports them: ``pbetc_ros``
+adds ``demo``, ``run``, ``analyze``, ``replay`` and ``bag``. A command returns its
+exit code; :class:`~pbetc_core.validation.ParameterError` anywhere is printed as
+``pbetc: error: ...`` with exit code 2, and every warning raised while a command
+runs is printed once, after it.
+"""
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-import time
 import warnings
+from importlib.metadata import entry_points
 from pathlib import Path
+from typing import Any
 
 from .config import Config, load_config
 from .design import DesignWarning
-from .expr import ExpressionError
-from .triggers import STRATEGIES
+from .output import Progress, write_json
+from .simulate import SimulationResult, simulate
+from .strategy import STRATEGIES
 from .validation import ParameterError
+
+__all__ = ["main", "build_parser", "register", "COMMAND_GROUP"]
+
+COMMAND_GROUP = "pbetc.commands"
+"""Entry-point group of command providers: ``name = "module:register"``, ``register(subparsers)``."""
 
 EPILOG = """examples:
   pbetc demo                           the ROS 2 loop (plant, trigger, monitor, recorder) on the paper's example
@@ -26,69 +40,26 @@ Configs are ROS 2 parameter files; the built-in default is the paper's Section 4
 (also shipped as pbetc_ros/config/paper_example.yaml)."""
 
 
-class Progress:
-    """A one-line progress indicator on a terminal; silent otherwise."""
-
-    def __init__(self, stream=sys.stderr, enabled: bool | None = None):
-        self.stream = stream
-        self.enabled = stream.isatty() if enabled is None else enabled
-        self.last = 0.0
-
-    def __call__(self, label: str, fraction: float) -> None:
-        now = time.monotonic()
-        if not self.enabled or (now - self.last < 0.2 and fraction < 1):
-            return
-        self.last = now
-        self.stream.write(f"\r  {label}: {fraction:6.1%}")
-        self.stream.flush()
-
-    def done(self) -> None:
-        if self.enabled:
-            self.stream.write("\r" + " " * 60 + "\r")
-            self.stream.flush()
-
-
-def _json_default(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return str(value)
-
-
-def _write_json(path: str, payload: dict) -> None:
-    Path(path).write_text(json.dumps(payload, indent=2, default=_json_default, allow_nan=False) + "\n")
-
-
-def _finite(payload):
-    """JSON has no NaN/Inf: replace them by null."""
-    if isinstance(payload, dict):
-        return {k: _finite(v) for k, v in payload.items()}
-    if isinstance(payload, (list, tuple)):
-        return [_finite(v) for v in payload]
-    if isinstance(payload, float) and not math.isfinite(payload):
-        return None
-    return payload
-
-
-def _config(args) -> Config:
+def _config(args: argparse.Namespace) -> Config:
+    """The config file (or the paper example) with the command line's --strategy / --c / --robust."""
     cfg = load_config(args.config)
-    overrides = {}
+    overrides: dict[str, Any] = {}
     if getattr(args, "strategy", None):
         overrides["trigger.strategy"] = args.strategy
     if getattr(args, "c", None) is not None:
         overrides["trigger.c"] = args.c
+    if getattr(args, "robust", False):
+        overrides["trigger.robust"] = True
     return cfg.override(**overrides)
 
 
-def cmd_design(args) -> int:
+def cmd_design(args: argparse.Namespace) -> int:
     cfg = _config(args)
-    design = cfg.design(allow_violations=args.allow_design_violations)
+    design = cfg.design()
     d = design.as_dict()
     if args.json:
-        _write_json(args.json, _finite(d))
-    print(f"design for {cfg.source} (strategy {cfg['trigger.strategy']}, kernels {d['kernels']})")
+        write_json(args.json, d)
+    print(f"design for {cfg.source} (strategy {design.strategy}, kernels {d['kernels']})")
     order = ["alpha1", "alpha2", "beta1", "beta2", "rho1", "a", "tau", "rho", "wp", "L_tilde", "K_tilde",
              "L1_norm2", "b", "two_b_over_B", "b_star", "M", "k_norm", "H_coefficient", "B", "B_min", "kappa",
              "eta", "gamma", "sigma", "m0", "h"]
@@ -100,30 +71,25 @@ def cmd_design(args) -> int:
         state = "ok  " if cond["ok"] else "MISS"
         extra = f", misses by {cond['relative_violation']:.3%}" if not cond["ok"] else ""
         print(f"  [{state}] {name:15s} margin {cond['margin']:+.6g}{extra}: {cond['statement']}")
+    design.check(args.allow_design_violations)
     return 0
 
 
-def cmd_simulate(args) -> int:
-    from .simulate import simulate
-
+def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config(args)
-    plant = cfg.plant()
-    design = cfg.design(plant, allow_violations=args.allow_design_violations)
+    scenario = cfg.scenario(sensor_period=args.sensor_period, allow_violations=args.allow_design_violations)
     progress = Progress()
-    strategy = cfg["trigger.strategy"]
-    res = simulate(design, cfg.initial_profile(plant), strategy=strategy, c=cfg.effective_c,
-                   robust=args.robust or cfg["trigger.robust"], horizon=args.horizon, dt=cfg["plant.dt"],
-                   sensor_period=args.sensor_period, engine=args.engine,
-                   progress=lambda f: progress(strategy, f))
+    label = str(scenario.strategy)
+    res = simulate(scenario, horizon=args.horizon, engine=args.engine, progress=lambda f: progress(label, f))
     progress.done()
     out = res.as_dict()
-    out["tau"] = design.tau
+    out["tau"] = scenario.design.tau
     if args.json:
-        _write_json(args.json, _finite(out))
+        write_json(args.json, out)
     print(f"{res.strategy}{' (robust)' if res.robust else ''} c={res.c:g} horizon {res.horizon_s:g} s, "
           f"dt {res.dt:g} s, sensor period {res.sensor_period:g} s")
     print(f"  updates {res.updates} (including t = 0)   avg dwell {res.avg_dwell_s:.4f} s   "
-          f"min dwell {res.min_dwell_s:.4f} s   (tau = {design.tau:.4f} s)")
+          f"min dwell {res.min_dwell_s:.4f} s   (tau = {scenario.design.tau:.4f} s)")
     print(f"  barrier respected: {res.barrier_respected}")
     if res.invariant_violation_counts:
         print("  INVARIANT VIOLATIONS: " + ", ".join(f"{k} x{v}" for k, v in res.invariant_violation_counts.items()))
@@ -137,7 +103,7 @@ def cmd_simulate(args) -> int:
     return 1 if res.invariant_violation_counts else 0
 
 
-def _plot_run(res, path: str) -> None:
+def _plot_run(res: SimulationResult, path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -160,25 +126,24 @@ def _plot_run(res, path: str) -> None:
     plt.close(fig)
 
 
-def cmd_table(args) -> int:
+def cmd_table(args: argparse.Namespace) -> int:
     from .report import format_table, table1
 
     cfg = _config(args)
-    cfg.override(**{"trigger.strategy": "p-petc"}).design(allow_violations=args.allow_design_violations)  # warn once
     progress = Progress()
     rows = table1(cfg, horizon=args.horizon, engine=args.engine, allow_violations=args.allow_design_violations,
                   progress=progress)
     progress.done()
     if args.json:
-        _write_json(args.json, _finite({"horizon_s": args.horizon, "config": cfg.source,
-                                        "avg_dwell_definition": "mean of inter-event intervals", "rows": rows}))
+        write_json(args.json, {"horizon_s": args.horizon, "config": cfg.source,
+                               "avg_dwell_definition": "mean of inter-event intervals", "rows": rows})
     print(f"Table 1: average dwell times over {args.horizon:g} s ({cfg.source})")
     print(format_table(rows))
     bad = [r for r in rows if r["invariant_violations"]]
     return 1 if bad else 0
 
 
-def cmd_figures(args) -> int:
+def cmd_figures(args: argparse.Namespace) -> int:
     from .report import figures
 
     cfg = _config(args)
@@ -191,88 +156,59 @@ def cmd_figures(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
-    try:
-        from pbetc_ros.demo import demo
-    except ImportError as exc:
-        raise ParameterError(f"the ROS demo needs rclpy (pip install 'pbetc[ros]'): {exc}") from None
-    try:
-        return demo(args)
-    except (RuntimeError, TimeoutError) as exc:
-        print(f"pbetc: error: {exc}", file=sys.stderr)
-        return 1
+def add_config_arguments(p: argparse.ArgumentParser, strategy: bool = True, allow_violations: bool = True) -> None:
+    """--config, --allow-design-violations and (``strategy``) --strategy, --c: shared by the commands."""
+    p.add_argument("--config", metavar="FILE", help="ROS 2 parameter file (default: the paper's example)")
+    if allow_violations:
+        p.add_argument("--allow-design-violations", action="store_true",
+                       help="run even when a design condition misses by more than 1%%")
+    if strategy:
+        p.add_argument("--strategy", choices=STRATEGIES, help="trigger (overrides trigger.strategy)")
+        p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight c >= 0 (overrides trigger.c)")
 
 
-def cmd_run(args) -> int:
-    try:
-        import importlib
-        module = importlib.import_module(f"pbetc_ros.{args.node}")
-    except ImportError as exc:
-        raise ParameterError(f"the ROS nodes need rclpy (pip install 'pbetc[ros]'): {exc}") from None
-    sys.argv = [f"pbetc_ros/{args.node}", *args.ros_args]
-    return module.main()
+def register(sub: argparse._SubParsersAction) -> None:
+    """The core's commands: design, simulate, table, figures."""
+    p = sub.add_parser("design", help="derived event-trigger parameters and their conditions")
+    add_config_arguments(p)
+    p.add_argument("--json", metavar="FILE", help="write every parameter and condition as JSON")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("simulate", help="closed-loop simulation under one trigger")
+    add_config_arguments(p)
+    p.add_argument("--robust", action="store_true", help="the max{0, W} variant (mgwd), (ggld)")
+    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
+    p.add_argument("--sensor-period", type=float, metavar="S",
+                   help="how often the trigger sees a profile sample, a multiple of dt (default dt)")
+    p.add_argument("--engine", choices=("modal", "plain"), default="modal",
+                   help="modal: exact block propagation (default); plain: step-by-step reference")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON (undefined values are null)")
+    p.add_argument("--plot", metavar="FILE.png", help="write V, ||u||, dwell times and updates as a PNG")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("table", help="the paper's Table 1 with the paper's values")
+    add_config_arguments(p, strategy=False)
+    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
+    p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
+    p.add_argument("--json", metavar="FILE", help="write rows as JSON")
+    p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
+    add_config_arguments(p, strategy=False)
+    p.add_argument("--out", default="figures", metavar="DIR", help="output folder (default ./figures)")
+    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
+    p.set_defaults(func=cmd_figures)
 
 
-def _bag_module():
-    try:
-        from pbetc_ros import bag
-    except ImportError as exc:
-        raise ParameterError(f"bag tools need the ROS extras (pip install 'pbetc[ros]'): {exc}") from None
-    return bag
-
-
-def cmd_analyze(args) -> int:
-    bag = _bag_module()
-    try:
-        result = bag.analyze_bag(args.bag)
-        plots = bag.plot_analysis(result, Path(args.plot)) if args.plot else []
-    except bag.BagError as exc:
-        print(f"pbetc: error: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        _write_json(args.json, _finite(result))
-    print(f"bag {args.bag}: {result.get('horizon_s') or 0:g} s of simulation time, sensor period "
-          f"{result.get('sensor_period_s') or float('nan'):g} s")
-    for name, t in result["topics"].items():
-        rate = t.get("rate_hz")
-        rate_text = f"{rate:10.3f} Hz" if isinstance(rate, float) and math.isfinite(rate) else " " * 13
-        print(f"  {name:24s} {t['count']:8d} msgs {rate_text} (sim)  {t['bytes']:12d} bytes")
-    num = lambda key, fmt: format(result[key], fmt) if isinstance(result.get(key), (int, float)) else "n/a"
-    print(f"  updates {result['updates']}   dwell min/mean/max {num('min_dwell_s', '.4f')} / "
-          f"{num('avg_dwell_s', '.4f')} / {num('max_dwell_s', '.4f')} s")
-    print(f"  reduction factor {num('reduction_factor', '.1f')}x against a periodic controller at the sensor rate")
-    held = result.get("barrier_respected")
-    print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
-          + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
-    for p in plots:
-        print(f"  wrote {p}")
-    return 0
-
-
-def cmd_replay(args) -> int:
-    bag = _bag_module()
-    from pbetc_ros.replay import replay
-    try:
-        sent = replay(args.bag, rate=args.rate, topics=args.topics, wait_for=args.wait_for)
-    except (bag.BagError, TimeoutError) as exc:
-        print(f"pbetc: error: {exc}", file=sys.stderr)
-        return 2
-    except ValueError as exc:
-        raise ParameterError(str(exc)) from None
-    for topic, n in sent.items():
-        print(f"  {topic:24s} {n:8d} messages")
-    return 0
-
-
-def cmd_bag_repair(args) -> int:
-    bag = _bag_module()
-    try:
-        report = bag.repair_bag(args.bag, Path(args.out) if args.out else None)
-    except bag.BagError as exc:
-        print(f"pbetc: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(_finite(report), indent=2, default=str))
-    return 0
+def _register_plugins(sub: argparse._SubParsersAction) -> list[str]:
+    """Commands of the installed packages in :data:`COMMAND_GROUP`; returns notes on those that failed to load."""
+    notes = []
+    for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):
+        try:
+            ep.load()(sub)
+        except ImportError as exc:
+            notes.append(f"commands of {ep.name!r} unavailable: {exc}")
+    return notes
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -280,87 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pbetc", description="Performance-barrier event-triggered boundary control of reaction-diffusion PDEs.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
-    def common(p, strategy=True):
-        p.add_argument("--config", metavar="FILE", help="ROS 2 parameter file (default: the paper's example)")
-        p.add_argument("--allow-design-violations", action="store_true",
-                       help="run even when a design condition misses by more than 1%%")
-        if strategy:
-            p.add_argument("--strategy", choices=STRATEGIES, help="trigger (overrides trigger.strategy)")
-            p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight c >= 0 (overrides trigger.c)")
-
-    p = sub.add_parser("design", help="derived event-trigger parameters and their conditions")
-    common(p)
-    p.add_argument("--json", metavar="FILE", help="write every parameter and condition as JSON")
-    p.set_defaults(func=cmd_design)
-
-    p = sub.add_parser("simulate", help="closed-loop simulation under one trigger")
-    common(p)
-    p.add_argument("--robust", action="store_true", help="the max{0, W} variant (mgwd), (ggld)")
-    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
-    p.add_argument("--sensor-period", type=float, metavar="S",
-                   help="how often the trigger sees a profile sample, a multiple of dt (default dt)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal",
-                   help="modal: exact block propagation (default); plain: step-by-step reference")
-    p.add_argument("--json", metavar="FILE", help="write the result as JSON")
-    p.add_argument("--plot", metavar="FILE.png", help="write V, ||u||, dwell times and updates as a PNG")
-    p.set_defaults(func=cmd_simulate)
-
-    p = sub.add_parser("table", help="the paper's Table 1 with the paper's values")
-    common(p, strategy=False)
-    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
-    p.add_argument("--json", metavar="FILE", help="write rows as JSON")
-    p.set_defaults(func=cmd_table)
-
-    p = sub.add_parser("demo", help="plant, trigger and monitor as ROS 2 processes over DDS (the main job)")
-    p.add_argument("--config", metavar="FILE", help="ROS 2 parameter file (default: pbetc_ros/config/paper_example.yaml)")
-    p.add_argument("--strategy", choices=STRATEGIES, help="trigger (overrides trigger.strategy)")
-    p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight (overrides trigger.c)")
-    p.add_argument("--horizon", type=float, default=60.0, metavar="T", help="simulated seconds (default 60)")
-    p.add_argument("--real-time-factor", type=float, default=2.0, metavar="R",
-                   help="simulated seconds per wall second (default 2)")
-    p.add_argument("--sensor-period", type=float, metavar="S", help="profile period (default dt; h for PETC)")
-    p.add_argument("--compare-regular", action="store_true", help="also run the regular (c = 0) trigger")
-    p.add_argument("--no-record", action="store_true", help="do not record the traffic to DIR/bag")
-    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="bag chunk compression")
-    p.add_argument("--profile-every", type=int, default=1, metavar="N",
-                   help="record every N-th profile message (default 1: all)")
-    p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
-    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
-    p.set_defaults(func=cmd_demo)
-
-    p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")
-    p.add_argument("node", choices=("plant", "trigger", "monitor", "recorder"))
-    p.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args --params-file FILE -p name:=value ...")
-    p.set_defaults(func=cmd_run)
-
-    p = sub.add_parser("analyze", help="communication, dwell times and V/W from a recorded bag (no ROS graph)")
-    p.add_argument("bag", metavar="BAG", help="bag folder (or its .mcap file)")
-    p.add_argument("--json", metavar="FILE", help="write the analysis as JSON")
-    p.add_argument("--plot", metavar="DIR", help="write V vs barrier, ||u||, dwell times and updates as PNGs")
-    p.set_defaults(func=cmd_analyze)
-
-    p = sub.add_parser("replay", help="republish a bag with its original timing and QoS (like ros2 bag play)")
-    p.add_argument("bag", metavar="BAG")
-    p.add_argument("--rate", type=float, default=1.0, metavar="R", help="speed factor (default 1)")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
-    p.add_argument("--wait-for", nargs="*", default=[], metavar="NODE",
-                   help="wait until these pbetc nodes see the replayed profile before starting")
-    p.set_defaults(func=cmd_replay)
-
-    p = sub.add_parser("bag", help="bag maintenance")
-    bag_sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
-    q = bag_sub.add_parser("repair", help="recover every complete chunk of a bag whose recorder was killed")
-    q.add_argument("bag", metavar="BAG")
-    q.add_argument("--out", metavar="DIR", help="write the repaired bag here (default: repair in place)")
-    q.set_defaults(func=cmd_bag_repair)
-
-    p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
-    common(p, strategy=False)
-    p.add_argument("--out", default="figures", metavar="DIR", help="output folder (default ./figures)")
-    p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
-    p.set_defaults(func=cmd_figures)
+    register(sub)
+    notes = _register_plugins(sub)
+    if notes:
+        parser.epilog = f"{EPILOG}\n" + "\n".join(f"note: {n}" for n in notes)
     return parser
 
 
@@ -368,25 +227,30 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DesignWarning)
+        warnings.simplefilter("always")
         try:
-            code = args.func(args)
-        except (ParameterError, ExpressionError) as exc:
+            code = int(args.func(args))
+        except ParameterError as exc:
             _print_warnings(caught)
             print(f"pbetc: error: {exc}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
+            _print_warnings(caught)
             print("pbetc: interrupted", file=sys.stderr)
             return 130
     _print_warnings(caught)
     return code
 
 
-def _print_warnings(caught) -> None:
+def _print_warnings(caught: list[warnings.WarningMessage]) -> None:
+    """Every warning once: design conditions by their text, others (numpy, ...) with category and place."""
     seen = set()
     for w in caught:
-        text = str(w.message)
-        if issubclass(w.category, DesignWarning) and text not in seen:
+        if issubclass(w.category, DesignWarning):
+            text = str(w.message)
+        else:
+            text = f"{w.category.__name__}: {w.message} ({Path(w.filename).name}:{w.lineno})"
+        if text not in seen:
             seen.add(text)
             print(f"pbetc: warning: {text}", file=sys.stderr)
 

@@ -14,14 +14,17 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
 
 from .design import TriggerDesign, design_triggers
 from .expr import profile_on_grid
+from .kernels import Kernels
 from .model import Plant
-from .triggers import STRATEGIES
+from .scenario import Scenario, default_sensor_period
+from .strategy import STRATEGIES, Strategy
 from .validation import ParameterError
 
 __all__ = ["ConfigError", "Config", "PAPER_EXAMPLE", "load_config", "flatten"]
@@ -31,7 +34,7 @@ class ConfigError(ParameterError):
     """A configuration file is unreadable or has unknown or mistyped keys."""
 
 
-PAPER_EXAMPLE: dict = {
+PAPER_EXAMPLE: dict[str, Any] = {
     "plant.eps": 0.1, "plant.lambda": "0.25", "plant.q": 2.0, "plant.theta1": 1, "plant.theta2": 0,
     "plant.u0": "10*x**2*(x-1)**2", "plant.nodes": 201, "plant.dt": 0.001,
     "trigger.strategy": "p-cetc", "trigger.c": 1.0, "trigger.gamma": 1.0, "trigger.sigma": 0.9,
@@ -40,7 +43,7 @@ PAPER_EXAMPLE: dict = {
 }
 """Section 4 of the paper; B = 3308.7 and eta = 0.0383 as printed (rounded)."""
 
-_TYPES = {
+_TYPES: dict[str, type | tuple[type, ...]] = {
     "plant.eps": float, "plant.lambda": (float, str, list), "plant.q": float, "plant.theta1": int,
     "plant.theta2": int, "plant.u0": (float, str, list), "plant.nodes": int, "plant.dt": float,
     "trigger.strategy": str, "trigger.c": float, "trigger.gamma": float, "trigger.sigma": float,
@@ -50,9 +53,9 @@ _TYPES = {
 _SECTIONS = ("plant", "trigger")
 
 
-def flatten(tree: dict, prefix: str = "") -> dict:
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested dicts to dotted keys, as ROS 2 does for parameter files."""
-    out = {}
+    out: dict[str, Any] = {}
     for key, value in tree.items():
         name = f"{prefix}{key}"
         if isinstance(value, dict):
@@ -62,7 +65,7 @@ def flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
-def _coerce(name: str, value):
+def _coerce(name: str, value: Any) -> Any:
     kinds = _TYPES[name]
     kinds = kinds if isinstance(kinds, tuple) else (kinds,)
     if value is None and type(None) in kinds:
@@ -91,18 +94,32 @@ def _coerce(name: str, value):
 class Config:
     """Validated parameter values (dotted names) and builders for the model objects."""
 
-    values: dict = field(default_factory=lambda: dict(PAPER_EXAMPLE))
+    values: dict[str, Any] = field(default_factory=lambda: dict(PAPER_EXAMPLE))
     source: str = "built-in paper example"
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> Any:
         return self.values[name]
 
-    def override(self, **dotted) -> "Config":
+    def override(self, **dotted: Any) -> Config:
+        """A copy with the given dotted values (``None`` leaves a value as it is)."""
         new = copy.deepcopy(self)
         for name, value in dotted.items():
             if value is not None:
                 new.values[name] = _coerce(name, value)
         return new
+
+    @property
+    def strategy(self) -> Strategy:
+        """``trigger.strategy`` with ``trigger.robust``, parsed once."""
+        name = self.values["trigger.strategy"]
+        if name not in STRATEGIES:
+            raise ConfigError(f"trigger.strategy must be one of {', '.join(STRATEGIES)}, got {name!r}")
+        return Strategy.parse(name, robust=bool(self.values["trigger.robust"]))
+
+    @property
+    def effective_c(self) -> float:
+        """c of the trigger: 0 for the regular r-* strategies (Remark 5)."""
+        return self.strategy.effective_c(self.values["trigger.c"])
 
     def plant(self) -> Plant:
         v = self.values
@@ -113,27 +130,63 @@ class Config:
         plant = plant or self.plant()
         return profile_on_grid(self.values["plant.u0"], plant.grid.x, "plant.u0")
 
-    def design(self, plant: Plant | None = None, *, allow_violations: bool = False, kernels=None) -> TriggerDesign:
+    def design(self, plant: Plant | None = None, *, kernels: Kernels | None = None) -> TriggerDesign:
+        """The Section 3.2.1 design for this config's strategy and c, with every condition (not yet checked)."""
         v = self.values
-        strategy = v["trigger.strategy"]
-        if strategy not in STRATEGIES:
-            raise ConfigError(f"trigger.strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
         return design_triggers(
             plant or self.plant(), gamma=v["trigger.gamma"], sigma=v["trigger.sigma"], kappa=v["trigger.kappa"],
-            B=v["trigger.B"], eta=v["trigger.eta"], m0=v["trigger.m0"], h=v["trigger.h"], strategy=strategy,
-            c=self.effective_c, allow_violations=allow_violations, kernels=kernels)
+            B=v["trigger.B"], eta=v["trigger.eta"], m0=v["trigger.m0"], h=v["trigger.h"], strategy=self.strategy,
+            c=self.effective_c, kernels=kernels)
 
-    @property
-    def effective_c(self) -> float:
-        """c of the trigger: 0 for the regular r-* strategies (Remark 5)."""
-        return 0.0 if self.values["trigger.strategy"].startswith("r-") else self.values["trigger.c"]
+    def scenario(self, *, sensor_period: float | None = None, coarse: bool = False,
+                 allow_violations: bool = False, plant: Plant | None = None) -> Scenario:
+        """The run this config describes; the design is checked here (:meth:`TriggerDesign.check`).
+
+        ``sensor_period`` None: dt, or with ``coarse`` the coarsest period the strategy allows (h for PETC).
+        """
+        plant = plant or self.plant()
+        design = self.design(plant)
+        dt = float(self.values["plant.dt"])
+        period = default_sensor_period(self.strategy, dt, design.h, coarse) if sensor_period is None \
+            else float(sensor_period)
+        return Scenario(design, self.initial_profile(plant), self.strategy, self.effective_c, dt, period,
+                        allow_violations)
 
     def to_yaml(self) -> str:
-        tree: dict = {}
+        tree: dict[str, dict[str, Any]] = {}
         for name, value in self.values.items():
             section, key = name.split(".", 1)
             tree.setdefault(section, {})[key] = value
         return yaml.safe_dump({"/**": {"ros__parameters": tree}}, sort_keys=False)
+
+    @classmethod
+    def from_yaml(cls, text: str, source: str = "YAML text") -> Config:
+        """Parse a ROS 2 parameter file's text; unknown plant/trigger keys are errors."""
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config {source} is not valid YAML: {exc}") from None
+        if not isinstance(doc, dict):
+            raise ConfigError(f"config {source} must be a mapping in ROS 2 parameter-file form "
+                              "(/**: ros__parameters: ...)")
+        params: dict[str, Any] = {}
+        for node, body in doc.items():
+            if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
+                raise ConfigError(f"config {source}: entry {node!r} has no 'ros__parameters' mapping")
+            params.update(flatten(body["ros__parameters"]))
+        values = dict(PAPER_EXAMPLE)
+        for name, value in params.items():
+            section = name.split(".", 1)[0]
+            if section not in _SECTIONS:
+                continue  # parameters of other consumers (e.g. ROS node settings)
+            if name not in _TYPES:
+                known = ", ".join(k for k in _TYPES if k.startswith(section + "."))
+                raise ConfigError(f"config {source}: unknown parameter {name!r}; known: {known}")
+            values[name] = _coerce(name, value)
+        for optional in ("trigger.B", "trigger.eta"):
+            if optional not in params:
+                values[optional] = None  # designed (see design_triggers)
+        return cls(values, source)
 
 
 def load_config(path: str | Path | None) -> Config:
@@ -145,27 +198,4 @@ def load_config(path: str | Path | None) -> Config:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config {path} is not valid YAML: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"config {path} must be a mapping in ROS 2 parameter-file form (/**: ros__parameters: ...)")
-    params: dict = {}
-    for node, body in doc.items():
-        if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
-            raise ConfigError(f"config {path}: entry {node!r} has no 'ros__parameters' mapping")
-        params.update(flatten(body["ros__parameters"]))
-    values = dict(PAPER_EXAMPLE)
-    for name, value in params.items():
-        section = name.split(".", 1)[0]
-        if section not in _SECTIONS:
-            continue  # parameters of other consumers (e.g. ROS node settings)
-        if name not in _TYPES:
-            known = ", ".join(k for k in _TYPES if k.startswith(section + "."))
-            raise ConfigError(f"config {path}: unknown parameter {name!r}; known: {known}")
-        values[name] = _coerce(name, value)
-    for optional in ("trigger.B", "trigger.eta", "trigger.kappa"):
-        if optional not in params:
-            values[optional] = None if optional != "trigger.kappa" else values[optional]
-    return Config(values, str(path))
+    return Config.from_yaml(text, str(path))

@@ -8,17 +8,23 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from .kernels import Kernels, kernels_for
 from .model import Plant
+from .strategy import Family, Strategy
 from .validation import ParameterError, require
 
-__all__ = ["require_assumption1", "Condition", "TriggerDesign", "design_triggers", "DesignWarning", "ROUNDING_TOLERANCE"]
+__all__ = ["require_assumption1", "Condition", "TriggerDesign", "design_triggers", "DesignWarning",
+           "ROUNDING_TOLERANCE", "HARD_CONDITIONS"]
 
 ROUNDING_TOLERANCE = 0.01
 """Relative violation treated as rounding of printed values (warned, not refused)."""
+
+HARD_CONDITIONS = frozenset({"assumption1", "stc_lambda_max"})
+"""Conditions without which the trigger cannot be evaluated at all: never allowed."""
 
 
 class DesignWarning(UserWarning):
@@ -38,9 +44,14 @@ class Condition:
     margin: float
     relative: float = 0.0
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {"ok": self.ok, "margin": self.margin, "relative_violation": self.relative,
                 "statement": self.statement}
+
+    def describe(self) -> str:
+        """One line naming the condition and how far it misses."""
+        return (f"design condition ({self.name}) {self.statement} misses by {self.relative:.3%} "
+                f"(margin {self.margin:.6g})")
 
 
 @dataclass(frozen=True)
@@ -73,14 +84,40 @@ class TriggerDesign:
     k_norm: float      # ||k||, in (aasder)
     H_coefficient: float  # H(t) = H_coefficient ||u[t]||^2, (aasder)
     B_min: float       # smallest B satisfying (Bs) for this kappa
-    chosen: dict = field(default_factory=dict)
-    conditions: dict = field(default_factory=dict)
+    strategy: Strategy = Strategy(Family.CETC, True)  # the trigger the conditions were computed for
+    c: float = 1.0     # its effective c (0 for the regular triggers)
+    chosen: dict[str, float] = field(default_factory=dict)
+    conditions: dict[str, Condition] = field(default_factory=dict)
 
     @property
     def wp(self) -> float:
         return self.plant.wp
 
-    def as_dict(self) -> dict:
+    def misses(self) -> list[Condition]:
+        """The conditions that do not hold."""
+        return [c for c in self.conditions.values() if not c.ok]
+
+    def check(self, allow_violations: bool = False) -> TriggerDesign:
+        """The one place that decides whether a design may run; returns ``self``.
+
+        A missed condition in :data:`HARD_CONDITIONS` raises :class:`ParameterError`; a miss
+        under :data:`ROUNDING_TOLERANCE` (the paper's own printed B and eta) is a
+        :class:`DesignWarning`; a larger miss raises unless ``allow_violations``, then warns.
+        """
+        for cond in self.misses():
+            text = cond.describe()
+            if cond.name in HARD_CONDITIONS:
+                raise ParameterError(f"violated: {text}")
+            if cond.relative < ROUNDING_TOLERANCE:
+                warnings.warn(text + "; within the rounding of printed values, running anyway", DesignWarning,
+                              stacklevel=2)
+            elif allow_violations:
+                warnings.warn(text + "; running because violations are allowed", DesignWarning, stacklevel=2)
+            else:
+                raise ParameterError(f"violated: {text}; fix the parameter or pass --allow-design-violations")
+        return self
+
+    def as_dict(self) -> dict[str, Any]:
         keys = ["alpha1", "alpha2", "beta1", "beta2", "rho1", "a", "tau", "rho", "b", "b_star",
                 "eta", "B", "kappa", "gamma", "sigma", "L_tilde", "K_tilde", "M", "m0", "h",
                 "k_norm", "H_coefficient", "B_min", "L1_norm2"]
@@ -88,6 +125,8 @@ class TriggerDesign:
         out["wp"] = float(self.wp)
         out["two_b_over_B"] = 2 * self.b / self.B
         out["kernels"] = self.kernels.method
+        out["strategy"] = self.strategy.name
+        out["c"] = self.c
         out["chosen"] = dict(self.chosen)
         out["conditions"] = {name: c.as_dict() for name, c in self.conditions.items()}
         return out
@@ -101,7 +140,7 @@ def require_assumption1(plant: Plant) -> float:
     return margin
 
 
-def _positive(name: str, value) -> float:
+def _positive(name: str, value: float | None) -> float:
     require(value is not None and np.isfinite(value) and value > 0, f"trigger: {name} > 0", **{name: value})
     return float(value)
 
@@ -116,27 +155,26 @@ def design_triggers(
     eta: float | None = None,
     m0: float = 1e-4,
     h: float = 0.01,
-    strategy: str = "p-cetc",
+    strategy: Strategy | str = "p-cetc",
     c: float = 1.0,
-    allow_violations: bool = False,
     kernels: Kernels | None = None,
 ) -> TriggerDesign:
-    """Compute the parameters of Section 3.2.1 and check the conditions that ``strategy`` needs.
+    """Compute the parameters of Section 3.2.1 and every condition ``strategy`` needs, with its margin.
 
     ``B``/``kappa`` omitted: kappa = 5 and B = 1.01 B_min so that (Bs) holds.
     ``eta`` omitted: eta = 2b/B, the largest value (qptya) allows.
-    A condition missed by less than 1% (the paper's own printed B and eta) is
-    a :class:`DesignWarning`; a larger miss raises :class:`ParameterError`
-    unless ``allow_violations``.
+    Parameters outside their domain (sigma not in (0, 1), Assumption 1, ...) raise
+    :class:`ParameterError` here; whether missed conditions may run is decided by
+    :meth:`TriggerDesign.check`.
     """
-    family = strategy.split("-")[-1] if "-" in strategy else strategy
-    require(family in ("cetc", "petc", "stc"), "trigger: strategy in {r,p}-{cetc,petc,stc}", strategy=strategy)
+    strategy = strategy if isinstance(strategy, Strategy) else Strategy.parse(strategy)
     a1 = require_assumption1(plant)
     require(sigma is not None and np.isfinite(sigma) and 0 < sigma < 1, "trigger: sigma in (0, 1) (mdt), (betas)", sigma=sigma)
     gamma = _positive("gamma", gamma)
     m0 = _positive("m0", m0)
-    require(c is not None and np.isfinite(c) and c >= 0, "trigger: c >= 0 (mgw); c = 0 is the regular trigger", c=c)
-    chosen = {}
+    require(c is not None and bool(np.isfinite(c)) and c >= 0, "trigger: c >= 0 (mgw); c = 0 is the regular trigger",
+            c=c)
+    chosen: dict[str, float] = {}
     if kappa is None:
         kappa = 5.0
         chosen["kappa"] = kappa
@@ -183,7 +221,7 @@ def design_triggers(
 
     conditions: dict[str, Condition] = {}
 
-    def add(name, statement, margin, bound, strict=True):
+    def add(name: str, statement: str, margin: float, bound: float, strict: bool = True) -> None:
         ok = margin > 0 if strict else margin >= 0
         rel = 0.0 if ok else abs(margin) / abs(bound) if bound else math.inf
         conditions[name] = Condition(name, statement, bool(ok), float(margin), float(rel))
@@ -192,28 +230,14 @@ def design_triggers(
     add("Bs", "B (eps min{wp - theta1/2, 1/2} - eps/(2 kappa)) - 2 beta1 L~^2 - 2 beta2 - 4 beta2 int L^2(1,y) > 0",
         bs_margin, offset)
     add("b_positive", "b = eps B/4 - beta1 L~^2 - 2 beta2 int L^2(1,y) > 0 (aaaae)", b, beta1 * L_tilde**2 + 2 * beta2 * L1)
-    performance = strategy.startswith("p-") and c > 0
-    if family in ("petc", "stc") and performance:
+    c = strategy.effective_c(c)
+    if strategy.family in (Family.PETC, Family.STC) and c > 0:
         add("qptya", "eta <= 2b/B for P-PETC and P-STC", 2 * b / B - eta, 2 * b / B, strict=False)
-    if family == "petc":
+    if strategy.family is Family.PETC:
         add("hjgfs", "0 < h <= tau for PETC", tau - h, tau, strict=False)
-    if family == "stc":
+    if strategy.family is Family.STC:
         add("stc_lambda_max", "lambda_max > 0 for the self-trigger (aacbnm), (aasder)", lam_max, 1.0)
 
-    design = TriggerDesign(
+    return TriggerDesign(
         plant, K, gamma, float(sigma), kappa, B, eta, m0, h, alpha1, alpha2, beta1, beta2, rho1, rho,
-        a, tau, L_tilde, K_tilde, L1, b, b_star, M, k_norm, H_coefficient, B_min, chosen, conditions)
-    for cond in conditions.values():
-        if cond.ok:
-            continue
-        text = (f"design condition ({cond.name}) {cond.statement} misses by {cond.relative:.3%} "
-                f"(margin {cond.margin:.6g})")
-        if cond.name in ("assumption1", "stc_lambda_max"):
-            raise ParameterError(f"violated: {text}")
-        if cond.relative < ROUNDING_TOLERANCE:
-            warnings.warn(text + "; within the rounding of printed values, running anyway", DesignWarning, stacklevel=2)
-        elif allow_violations:
-            warnings.warn(text + "; running because violations are allowed", DesignWarning, stacklevel=2)
-        else:
-            raise ParameterError(f"violated: {text}; fix the parameter or pass --allow-design-violations")
-    return design
+        a, tau, L_tilde, K_tilde, L1, b, b_star, M, k_norm, H_coefficient, B_min, strategy, c, chosen, conditions)

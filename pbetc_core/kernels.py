@@ -22,9 +22,10 @@ import numpy as np
 from scipy.special import iv, jv
 
 from .model import Plant
+from .validation import ParameterError
 
 __all__ = ["Kernels", "bessel_kernel", "closed_form_kernels", "numerical_kernels", "bessel_ratio", "kernels_for",
-           "inversion_residual"]
+           "inversion_residual", "KERNEL_METHODS"]
 
 
 def bessel_ratio(s: np.ndarray, order: int = 0) -> np.ndarray:
@@ -89,7 +90,7 @@ def bessel_kernel(lb: float, theta1: int, X, Y, inverse: bool = False) -> np.nda
 def closed_form_kernels(plant: Plant) -> Kernels:
     """Kernels for constant lambda (Bessel I1 for K, J1 for L), both theta cases."""
     if not plant.lam_is_constant:
-        raise ValueError("closed-form kernels need a constant lambda")
+        raise ParameterError("closed-form kernels need a constant lambda")
     lb = float(plant.lam[0]) / plant.eps
     x = plant.grid.x
     X, Y = np.meshgrid(x, x, indexing="ij")
@@ -199,8 +200,13 @@ def numerical_kernels(plant: Plant, refine: int = 2) -> Kernels:
     return Kernels(x, np.tril(K), np.tril(L), k, dk, d2k, "numerical")
 
 
+KERNEL_METHODS = ("auto", "closed-form", "numerical")
+
+
 def kernels_for(plant: Plant, method: str = "auto") -> Kernels:
-    """Closed form for constant lambda, numerical otherwise (``method`` may force one)."""
+    """Closed form for constant lambda, numerical otherwise (``method`` in :data:`KERNEL_METHODS` may force one)."""
+    if method not in KERNEL_METHODS:
+        raise ParameterError(f"unknown kernel method {method!r}; choose one of {', '.join(KERNEL_METHODS)}")
     if method == "closed-form" or (method == "auto" and plant.lam_is_constant):
         return closed_form_kernels(plant)
     return numerical_kernels(plant)

@@ -135,7 +135,8 @@ class PerformanceState:
     def advance(self, s: Samples):
         """Integrate m through the block ``s`` (input held at ``self.U``).
 
-        Returns (d, m, W) arrays at the block's samples, before any update.
+        Returns (d, m, W, (g0, g1)): arrays at the block's samples, before any update, and the
+        parts of the forcing (see :meth:`forcing`) that :meth:`commit` keeps for the next block.
         Within one block the robust branch is the one at the block's start;
         callers feed one sample at a time when W may change sign.
         """
@@ -234,6 +235,7 @@ class PerformanceTracker:
         return V, W, m
 
     def barrier_violated(self) -> bool:
-        """W < 0 beyond rounding at the last sample (only meaningful for the non-robust variants)."""
+        """W < 0 beyond rounding at the last sample: V above the barrier (asrt). The robust variant
+        tolerates it in its trigger (mgwd), but it is still the barrier's violation."""
         st = self.state
         return bool(st.above_barrier(st.t, st.W))

@@ -29,7 +29,7 @@ class Grid:
 
     nodes: int
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         require(isinstance(self.nodes, (int, np.integer)) and self.nodes >= 11,
                 "grid: nodes must be an integer >= 11", nodes=self.nodes)
 
@@ -80,10 +80,12 @@ class Plant:
     theta2: int
     grid: Grid
     lam: np.ndarray = field(repr=False)
-    lam_spec: object = "0.25"
 
     @classmethod
-    def from_spec(cls, eps, lam, q, theta1, theta2, nodes) -> "Plant":
+    def from_spec(cls, eps: float, lam: float | str | list[float], q: float, theta1: int, theta2: int,
+                  nodes: int) -> Plant:
+        """Validate the parameters of (ctpe1)-(ctpe3) and sample lambda (a number, an expression in x or
+        samples) on a grid of ``nodes`` points."""
         grid = Grid(int(nodes))
         require(np.isfinite(eps) and eps > 0, "plant: eps > 0 (ctpe1)", eps=eps)
         require(np.isfinite(q) and q > 0, "plant: q > 0 (ctpe3)", q=q)
@@ -93,7 +95,7 @@ class Plant:
         values = profile_on_grid(lam, grid.x, "plant.lambda")
         require(np.all(values >= 0), "plant: lambda(x) >= 0 on [0, 1] (lambda in C^2([0,1]; R+))",
                 min_lambda=float(values.min()))
-        return cls(float(eps), float(q), int(theta1), int(theta2), grid, values, lam)
+        return cls(float(eps), float(q), int(theta1), int(theta2), grid, values)
 
     @property
     def lam_max(self) -> float:
@@ -149,12 +151,14 @@ class PlantModel:
     def size(self) -> int:
         return self.plant.grid.nodes
 
-    def step(self, u: np.ndarray, U) -> np.ndarray:
+    def step(self, u: np.ndarray, U: float | np.ndarray) -> np.ndarray:
         """Advance profiles ``u`` (nodes,) or (nodes, k) by one dt with inputs ``U``."""
         s = self.first
         rhs = u[s:] + self.dt * np.multiply.outer(self.g[s:], U) if np.ndim(u) > 1 else u[s:] + self.dt * self.g[s:] * U
         dl, d, du, du2, ipiv, _ = self._lu
         sol, info = dgttrs(dl, d, du, du2, ipiv, rhs)
+        if info != 0:
+            raise ParameterError(f"plant: LAPACK dgttrs failed (info = {info}): argument {-info} is invalid")
         out = np.zeros_like(u, dtype=float)
         out[s:] = sol
         return out

@@ -2,35 +2,31 @@
 from __future__ import annotations
 
 import math
-import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from .config import Config
-from .design import DesignWarning
 from .paper import FIGURE_C, TABLE1_C, TABLE1_PAPER_AVG_DWELL_S
 from .simulate import SimulationResult, simulate
+from .strategy import Family, Strategy
 
 __all__ = ["run_cell", "table1", "format_table", "figures"]
 
 
-def run_cell(config: Config, family: str, c: float, *, horizon: float, allow_violations: bool = False,
+def run_cell(config: Config, family: Family | str, c: float, *, horizon: float, allow_violations: bool = False,
              engine: str = "modal", progress: Callable[[float], None] | None = None, robust: bool = False,
              sensor_period: float | None = None) -> SimulationResult:
-    """One closed-loop run: ``r-<family>`` for c = 0, ``p-<family>`` otherwise."""
-    strategy = ("r-" if c == 0 else "p-") + family
-    cfg = config.override(**{"trigger.strategy": strategy, "trigger.c": c})
-    plant = cfg.plant()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)  # reported once by the caller
-        design = cfg.design(plant, allow_violations=allow_violations)
-    return simulate(design, cfg.initial_profile(plant), strategy=strategy, c=c, robust=robust, horizon=horizon,
-                    dt=cfg["plant.dt"], engine=engine, progress=progress, sensor_period=sensor_period)
+    """One closed-loop run of Table 1: the regular trigger of ``family`` for c = 0, the performance-barrier one
+    otherwise (Remark 5)."""
+    strategy = Strategy.for_c(family, c, robust)
+    cfg = config.override(**{"trigger.strategy": strategy.name, "trigger.c": c, "trigger.robust": robust})
+    scenario = cfg.scenario(sensor_period=sensor_period, allow_violations=allow_violations)
+    return simulate(scenario, horizon=horizon, engine=engine, progress=progress)
 
 
-def table1(config: Config, *, horizon: float = 500.0, families=("cetc", "petc", "stc"), cs=TABLE1_C,
-           engine: str = "modal", allow_violations: bool = False,
-           progress: Callable[[str, float], None] | None = None) -> list[dict]:
+def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] = ("cetc", "petc", "stc"),
+           cs: tuple[float, ...] = TABLE1_C, engine: str = "modal", allow_violations: bool = False,
+           progress: Callable[[str, float], None] | None = None) -> list[dict[str, Any]]:
     """Rows {strategy, c, updates, avg_dwell_s, paper_avg_dwell_s, ...} of Table 1."""
     rows = []
     for family in families:
@@ -50,7 +46,7 @@ def table1(config: Config, *, horizon: float = 500.0, families=("cetc", "petc", 
     return rows
 
 
-def format_table(rows: list[dict]) -> str:
+def format_table(rows: list[dict[str, Any]]) -> str:
     """Plain-text Table 1 with the paper's values and the deviation."""
     lines = [f"{'strategy':8s} {'c':>7s} {'updates':>8s} {'avg dwell [s]':>14s} {'paper [s]':>10s} {'deviation':>10s}  invariants"]
     for r in rows:
@@ -80,11 +76,11 @@ def figures(config: Config, out: Path, *, horizon: float = 500.0, allow_violatio
                                 progress=(lambda f, label=label: progress(label, f)) if progress else None)
         fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
         name = family.upper()
-        for cc, res, style in ((0.0, runs[0.0], "-"), (c, runs[c], "-")):
+        for cc, res in ((0.0, runs[0.0]), (c, runs[c])):
             tag = f"R-{name}" if cc == 0 else f"P-{name} (c={cc:g})"
             tr = res.traces
-            ax[0, 0].semilogy(tr["t"], np.maximum(tr["V"], 1e-300), style, label=f"$V$ {tag}")
-            ax[0, 1].semilogy(tr["t"], np.maximum(tr["norm_u"], 1e-300), style, label=tag)
+            ax[0, 0].semilogy(tr["t"], np.maximum(tr["V"], 1e-300), label=f"$V$ {tag}")
+            ax[0, 1].semilogy(tr["t"], np.maximum(tr["norm_u"], 1e-300), label=tag)
             ax[1, 0].plot(res.event_times[1:], res.dwell_times, ".", ms=3, label=tag)
             ax[1, 1].step(res.event_times, np.arange(1, res.updates + 1), where="post", label=tag)
         tr = runs[c].traces

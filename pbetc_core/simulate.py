@@ -15,11 +15,11 @@ from typing import Callable
 
 import numpy as np
 
-from .design import TriggerDesign
 from .lyapunov import ProfileFunctionals, Samples
 from .model import PlantModel
-from .triggers import EventTrigger, make_trigger
-from .validation import require
+from .scenario import Scenario
+from .triggers import BlockResult, EventTrigger
+from .validation import ParameterError
 
 __all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics"]
 
@@ -153,61 +153,40 @@ class _Recorder:
 
 
 def simulate(
-    design: TriggerDesign,
-    u0: np.ndarray,
+    scenario: Scenario,
     *,
-    strategy: str = "p-cetc",
-    c: float = 1.0,
-    robust: bool = False,
     horizon: float = 500.0,
-    dt: float = 0.001,
-    sensor_period: float | None = None,
     engine: str = "modal",
     trace_dt: float = 0.05,
     progress: Callable[[float], None] | None = None,
 ) -> SimulationResult:
-    """Run the closed loop (ctpe1)-(ctpe3) with (etcla) under ``strategy`` for ``horizon`` s.
+    """Run the closed loop (ctpe1)-(ctpe3) with (etcla) under the scenario's trigger for ``horizon`` s.
 
-    ``sensor_period`` (default dt, a multiple of dt) is how often the trigger
-    sees a profile sample; events happen only at those samples.
+    The trigger sees a profile sample every ``scenario.sensor_period`` (a multiple
+    of dt); events happen only at those samples.
     """
-    require(np.isfinite(horizon) and horizon > 0, "simulation: horizon > 0", horizon=horizon)
-    model = PlantModel(design.plant, dt)
-    sensor_period = dt if sensor_period is None else float(sensor_period)
-    ratio = sensor_period / dt
-    require(sensor_period > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
-            "simulation: sensor_period must be a positive multiple of dt", sensor_period=sensor_period, dt=dt)
-    stride = int(round(ratio))
-    if strategy.endswith("petc"):
-        per_check = design.h / sensor_period
-        require(abs(per_check - round(per_check)) < 1e-9 and round(per_check) >= 1,
-                "simulation: for PETC the sensor period must divide h, so that a sample exists at every t = n h "
-                "(petwq)", sensor_period=sensor_period, h=design.h)
-    if design.plant.theta2:
-        u0 = np.array(u0, dtype=float)
-        u0[0] = 0.0
-    n_samples = int(math.floor(horizon / sensor_period + 1e-9))
-    trigger = make_trigger(strategy, design, c, robust)
+    n_samples = scenario.samples_within(horizon)
+    if engine not in _ENGINES:
+        raise ParameterError(f"unknown engine {engine!r}; choose one of {', '.join(_ENGINES)}")
+    design, period, u0 = scenario.design, scenario.sensor_period, scenario.u0
+    model = PlantModel(design.plant, scenario.dt)
+    trigger = scenario.make_trigger()
     F = ProfileFunctionals(design)
-    rec = _Recorder(trigger, max(1, int(round(trace_dt / sensor_period))), tolerance_dwell=sensor_period * (1 + 1e-9))
+    rec = _Recorder(trigger, max(1, int(round(trace_dt / period))), tolerance_dwell=period * (1 + 1e-9))
     t_wall = time.perf_counter()
-    trigger.start(F(0.0, u0))
-    rec.block(F(0.0, u0), _first_result(trigger, F(0.0, u0)), 0)
-    if engine == "plain":
-        _run_plain(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
-    elif engine == "modal":
-        _run_modal(model, F, trigger, rec, u0, n_samples, stride, sensor_period, progress)
-    else:
-        raise ValueError(f"unknown engine {engine!r}; choose 'modal' or 'plain'")
+    s0 = F(0.0, u0)
+    trigger.start(s0)
+    rec.block(s0, _first_result(trigger), 0)
+    _ENGINES[engine](model, F, trigger, rec, u0, n_samples, scenario.stride, period, progress)
     times = np.array([e[0] for e in trigger.events])
     inputs = np.array([e[1] for e in trigger.events])
-    return SimulationResult(trigger.name.replace("-robust", ""), trigger.c, robust, float(horizon), float(dt),
-                            sensor_period, times, inputs, rec.traces(), rec.violations, rec.counts, engine,
+    return SimulationResult(trigger.strategy.name, trigger.c, trigger.robust, float(horizon), scenario.dt,
+                            period, times, inputs, rec.traces(), rec.violations, rec.counts, engine,
                             time.perf_counter() - t_wall)
 
 
-def _first_result(trigger: EventTrigger, s0: Samples):
-    from .triggers import BlockResult
+def _first_result(trigger: EventTrigger) -> BlockResult:
+    """The t = 0 sample as a block result (the update there, before anything is integrated)."""
     st = trigger.state
     d = np.zeros(1)
     m = np.array([st.m])
@@ -251,7 +230,7 @@ def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
         zGz = zs @ Gzs
         L = min(block, n_samples - n)
         known = trigger.next_event_time()
-        if known is not None:  # self-triggered: propagate straight to the scheduled sample
+        if known is not None and math.isfinite(known):  # self-triggered: straight to the scheduled sample
             L = int(min(max(1, math.ceil(known / period - 1e-9) - n), n_samples - n))
         steps = stride * np.arange(1, L + 1)
         scale = np.linalg.norm(zs) + np.linalg.norm(e) + 1e-300
@@ -280,3 +259,7 @@ def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
         block = 32 if res.event else min(2 * block, 4096)
         if progress:
             progress(n / n_samples)
+
+
+_ENGINES: dict[str, Callable[..., None]] = {"modal": _run_modal, "plain": _run_plain}
+"""The engines by name; both give the same events (tests/core/test_simulate.py, scripts/bench_core.py)."""

@@ -15,13 +15,12 @@ import numpy as np
 
 from .design import TriggerDesign
 from .lyapunov import PerformanceState, Samples
+from .strategy import STRATEGIES, Family, Strategy
 
 __all__ = [
     "STRATEGIES", "EventTrigger", "PerformanceBarrierCETC", "PerformanceBarrierPETC",
     "PerformanceBarrierSTC", "BlockResult", "make_trigger",
 ]
-
-STRATEGIES = ("r-cetc", "p-cetc", "r-petc", "p-petc", "r-stc", "p-stc")
 
 
 @dataclass
@@ -39,9 +38,9 @@ class BlockResult:
 class EventTrigger:
     """Common machinery: m-integration, the held input and the event bookkeeping."""
 
-    family = ""
+    family: Family = Family.CETC
 
-    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> None:
         self.design = design
         self.state = PerformanceState(design, c, robust)
         self.events: list[tuple[float, float]] = []
@@ -63,8 +62,13 @@ class EventTrigger:
         return len(self.events)
 
     @property
+    def strategy(self) -> Strategy:
+        """The strategy this trigger runs; c = 0 is the regular trigger (Remark 5)."""
+        return Strategy.for_c(self.family, self.c, self.robust)
+
+    @property
     def name(self) -> str:
-        return ("p-" if self.c > 0 else "r-") + self.family + ("-robust" if self.robust else "")
+        return str(self.strategy)
 
     @property
     def min_dwell_bound(self) -> float:
@@ -81,7 +85,8 @@ class EventTrigger:
         self._on_event(s0, 0)
         return U
 
-    def _event_mask(self, s: Samples, d, m, W, gamma) -> np.ndarray:
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def _on_event(self, s: Samples, index: int) -> None:
@@ -116,9 +121,10 @@ class PerformanceBarrierCETC(EventTrigger):
     Event at the first sample with Gamma = d^2 - gamma m - (c/rho) W > 0 (mgw).
     """
 
-    family = "cetc"
+    family = Family.CETC
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         return gamma > 0
 
 
@@ -128,24 +134,25 @@ class PerformanceBarrierPETC(EventTrigger):
     Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m - (a c/rho) e^{-c h} W.
     """
 
-    family = "petc"
+    family = Family.PETC
 
     @property
     def min_dwell_bound(self) -> float:
         return self.design.h
 
-    def gamma_periodic(self, d, m, W):
+    def gamma_periodic(self, d: np.ndarray, m: np.ndarray, W: np.ndarray) -> np.ndarray:
         """(tildeGqwrefa)."""
         p, c = self.design, self.c
         return ((p.a + p.gamma * p.rho) * math.exp(p.a * p.h) * d**2 - p.gamma * p.rho * d**2
                 - p.gamma * p.a * m - (p.a * c / p.rho) * math.exp(-c * p.h) * self.state.weight(W))
 
-    def is_check_instant(self, t) -> np.ndarray:
+    def is_check_instant(self, t: np.ndarray) -> np.ndarray:
         """t = n h (petwq), to within 1e-6 h."""
         ratio = np.asarray(t) / self.design.h
         return np.abs(ratio - np.rint(ratio)) <= 1e-6
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         return self.is_check_instant(s.t[: len(d)]) & (self.gamma_periodic(d, m, W) > 0)
 
 
@@ -154,12 +161,13 @@ class PerformanceBarrierSTC(EventTrigger):
 
     t_{j+1} = t_j + max{tau, tau_check(t_j)} (stss), (cvbsq) with tau_check of (aacbnm).
     The schedule is kept in continuous time; an update happens at the first
-    sample at or after the scheduled time.
+    sample at or after the scheduled time. With H = 0 (u = 0: nothing left to
+    control) the interval is infinite: no further event is scheduled.
     """
 
-    family = "stc"
+    family = Family.STC
 
-    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> None:
         super().__init__(design, c, robust)
         self.scheduled = 0.0
 
@@ -178,23 +186,28 @@ class PerformanceBarrierSTC(EventTrigger):
         return max(p.tau, tau_check)
 
     def next_event_time(self) -> float | None:
+        """The scheduled time of the next event (``inf`` when none is needed)."""
         return self.scheduled
 
-    def _on_event(self, s, index):
+    def _on_event(self, s: Samples, index: int) -> None:
         base = self.state.t if len(self.events) == 1 else self.scheduled
         self.scheduled = base + self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         tol = 1e-9 * max(1.0, abs(self.scheduled))
         return s.t[: len(d)] >= self.scheduled - tol
 
 
-_FAMILIES = {"cetc": PerformanceBarrierCETC, "petc": PerformanceBarrierPETC, "stc": PerformanceBarrierSTC}
+_FAMILIES: dict[Family, type[EventTrigger]] = {
+    Family.CETC: PerformanceBarrierCETC, Family.PETC: PerformanceBarrierPETC, Family.STC: PerformanceBarrierSTC}
 
 
-def make_trigger(strategy: str, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> EventTrigger:
-    """Trigger for ``strategy`` in :data:`STRATEGIES`; ``r-*`` forces c = 0."""
-    if strategy not in STRATEGIES:
-        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
-    kind, family = strategy.split("-")
-    return _FAMILIES[family](design, 0.0 if kind == "r" else c, robust)
+def make_trigger(strategy: Strategy | str, design: TriggerDesign, c: float = 1.0,
+                 robust: bool = False) -> EventTrigger:
+    """Trigger for ``strategy`` (a :class:`Strategy` or a name in :data:`STRATEGIES`); ``r-*`` forces c = 0.
+
+    ``robust`` (or a robust Strategy) selects max{0, W} (mgwd).
+    """
+    s = strategy if isinstance(strategy, Strategy) else Strategy.parse(strategy)
+    return _FAMILIES[s.family](design, s.effective_c(c), s.robust or robust)

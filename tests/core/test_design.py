@@ -1,5 +1,3 @@
-import warnings
-
 import pytest
 
 from pbetc_core import ParameterError, Plant, design_triggers
@@ -20,7 +18,7 @@ def test_paper_derived_parameters():
 
 def test_paper_example_misses_bs_and_qptya_only_by_rounding(paper_plant):
     with pytest.warns(DesignWarning) as caught:
-        d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.0383, strategy="p-petc", c=1)
+        d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.0383, strategy="p-petc", c=1).check()
     names = {c.name for c in d.conditions.values() if not c.ok}
     assert names == {"Bs", "qptya"}
     assert all(0 < d.conditions[n].relative < 0.01 for n in names)
@@ -41,17 +39,13 @@ def test_b_and_eta_designed_when_omitted(paper_plant):
 ])
 def test_large_violations_are_errors_unless_allowed(paper_plant, kwargs, condition):
     kwargs = {"kappa": 5.0, "strategy": "p-cetc", **kwargs}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        with pytest.raises(ParameterError, match=condition):
-            design_triggers(paper_plant, **kwargs)
-        design_triggers(paper_plant, allow_violations=True, **kwargs)
+    with pytest.raises(ParameterError, match=condition):
+        design_triggers(paper_plant, **kwargs).check()
+    design_triggers(paper_plant, **kwargs).check(allow_violations=True)
 
 
 def test_qptya_not_required_for_regular_petc(paper_plant):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.2, strategy="r-petc", c=0)
+    d = design_triggers(paper_plant, kappa=5, B=3308.7, eta=0.2, strategy="r-petc", c=0).check()
     assert "qptya" not in d.conditions
 
 

@@ -1,19 +1,17 @@
 import numpy as np
 import pytest
 
-from pbetc_core import STRATEGIES, ProfileFunctionals, make_trigger, simulate
+from pbetc_core import STRATEGIES, ProfileFunctionals, Strategy, make_trigger, simulate
 from pbetc_core.model import PlantModel
-from tests.helpers import VARYING_DT, paper_design, varying_design, varying_u0
+from tests.helpers import paper_design, paper_scenario, varying_scenario
 
 C_FOR = {"cetc": 1.0, "petc": 1.0, "stc": 0.01}
 
 
-def _run(strategy, horizon, engine="modal", **kw):
-    family = strategy.split("-")[1]
-    c = 0.0 if strategy.startswith("r-") else C_FOR[family]
-    design = paper_design(strategy, c)
-    x = design.plant.grid.x
-    return simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=strategy, c=c, horizon=horizon, engine=engine, **kw)
+def _run(strategy, horizon, engine="modal", robust=False, sensor_period=None):
+    s = Strategy.parse(strategy)
+    c = s.effective_c(C_FOR[s.family.value])
+    return simulate(paper_scenario(strategy, c, robust, sensor_period=sensor_period), horizon=horizon, engine=engine)
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
@@ -28,12 +26,12 @@ def test_invariants_hold_on_the_paper_example(strategy):
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_invariants_hold_for_varying_lambda_with_dirichlet(strategy, ):
-    c = 0.0 if strategy.startswith("r-") else 1.0
-    design = varying_design(strategy, c)
+    scenario = varying_scenario(strategy, Strategy.parse(strategy).effective_c(1.0))
+    design = scenario.design
     assert design.kernels.method == "numerical"
-    res = simulate(design, varying_u0(design.plant), strategy=strategy, c=c, horizon=30.0, dt=VARYING_DT)
+    res = simulate(scenario, horizon=30.0)
     assert res.invariant_violation_counts == {}, res.invariant_violations
-    assert res.min_dwell_s >= (design.h if "petc" in strategy else design.tau) - VARYING_DT
+    assert res.min_dwell_s >= (design.h if "petc" in strategy else design.tau) - scenario.dt
 
 
 @pytest.mark.parametrize("family", ["cetc", "petc", "stc"])
@@ -41,9 +39,7 @@ def test_performance_barrier_needs_no_more_updates_than_regular(family):
     """Lemma 2 / Remark 5, at the same settings on the paper example."""
     regular = _run(f"r-{family}", 100.0).updates
     for c in (0.01, 1.0):
-        design = paper_design(f"p-{family}", c)
-        x = design.plant.grid.x
-        performance = simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=f"p-{family}", c=c, horizon=100.0).updates
+        performance = simulate(paper_scenario(f"p-{family}", c), horizon=100.0).updates
         assert performance <= regular, (family, c, performance, regular)
 
 

@@ -1,0 +1,90 @@
+"""What every pbetc command writes: strict JSON files and a progress line on a terminal.
+
+JSON has no NaN or Infinity: :func:`strict_json` turns them into ``null`` (documented
+wherever a value can be undefined, e.g. a dwell time with fewer than two events),
+numpy scalars and arrays into plain numbers and lists, and :func:`write_json`
+refuses anything else that is not JSON (``allow_nan=False``), atomically.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from enum import Enum
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["strict_json", "write_json", "write_text_atomic", "Progress"]
+
+
+def strict_json(value: Any) -> Any:
+    """``value`` as plain JSON types: NaN/Inf -> None, numpy -> Python, dataclasses and tuples -> dicts, lists."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return strict_json(dataclasses.asdict(value))
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, Enum):
+        return strict_json(value.value)
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+def write_text_atomic(path: str | Path, text: str, fsync: bool = False) -> None:
+    """Write ``text`` to ``path`` through a temporary sibling and a rename: a reader never sees half a file.
+
+    ``fsync``: also force it to disk before the rename (what a crash must not lose).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        if fsync:
+            f.flush()
+            os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_json(path: str | Path, payload: Any) -> None:
+    """Write ``strict_json(payload)`` to ``path`` atomically (no NaN/Infinity tokens: they become null)."""
+    write_text_atomic(path, json.dumps(strict_json(payload), indent=2, allow_nan=False) + "\n")
+
+
+class Progress:
+    """A one-line progress indicator on a terminal; silent otherwise."""
+
+    def __init__(self, stream: IO[str] = sys.stderr, enabled: bool | None = None) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty() if enabled is None else enabled
+        self.last = 0.0
+
+    def __call__(self, label: str, fraction: float) -> None:
+        now = time.monotonic()
+        if not self.enabled or (now - self.last < 0.2 and fraction < 1):
+            return
+        self.last = now
+        self.stream.write(f"\r  {label}: {fraction:6.1%}")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\r" + " " * 60 + "\r")
+            self.stream.flush()
