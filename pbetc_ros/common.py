@@ -1,4 +1,4 @@
-"""What the pbetc nodes share: parameters from the pbetc config, start-up checks, shutdown.
+"""What the pbetc nodes share: parameters from the pbetc config, start-up checks, the run loop.
 
 Parameters are the dotted names of the config file (``plant.eps``, ``trigger.c``,
 ...), declared read-only with descriptors, so ``--ros-args --params-file
@@ -8,19 +8,28 @@ that omits them). Loop settings live under ``loop.*``.
 """
 from __future__ import annotations
 
-import json
 import math
 import signal
 import sys
 import threading
 import time
-from pathlib import Path
-from typing import Callable
+from collections.abc import Callable, Sequence
+from typing import Any
 
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+import msg_schemas as ms
 from pbetc_core.config import PAPER_EXAMPLE, Config
 from pbetc_core.validation import ParameterError
 
-LOOP_DEFAULTS = {
+__all__ = ["LOOP_DEFAULTS", "declare", "declare_parameters", "profile_publishers", "ready_peers", "wait_until",
+           "make_executor", "run_node", "CpuMeter"]
+
+LOOP_DEFAULTS: dict[str, tuple[Any, str]] = {
     "loop.sensor_period": (0.0, "seconds of simulation time between profile samples; 0: dt (h for PETC)"),
     "loop.real_time_factor": (1.0, "simulated seconds per wall-clock second"),
     "loop.horizon": (0.0, "simulated seconds the plant runs (0: until stopped); it then idles until stopped"),
@@ -42,22 +51,20 @@ _DESCRIPTIONS = {
 }
 
 
-def declare_parameters(node) -> tuple[Config, dict]:
-    """Declare every pbetc parameter read-only and return (core config, loop settings)."""
-    from rcl_interfaces.msg import ParameterDescriptor
+def declare(node: Node, name: str, default: Any, description: str, dynamic: bool = False) -> Any:
+    """Declare one read-only parameter with its description; returns its value (the one helper for all nodes)."""
+    descriptor = ParameterDescriptor(description=description, read_only=True, dynamic_typing=dynamic)
+    return node.declare_parameter(name, default, descriptor).value
 
+
+def declare_parameters(node: Node) -> tuple[Config, dict[str, Any]]:
+    """Declare every pbetc parameter read-only and return (core config, loop settings)."""
     values = {}
     for name, default in PAPER_EXAMPLE.items():
-        dynamic = name in _DYNAMIC
         if name in ("trigger.B", "trigger.eta"):
             default = None
-        descriptor = ParameterDescriptor(description=_DESCRIPTIONS.get(name, ""), read_only=True,
-                                         dynamic_typing=dynamic)
-        values[name] = node.declare_parameter(name, default, descriptor).value
-    loop = {}
-    for name, (default, text) in LOOP_DEFAULTS.items():
-        descriptor = ParameterDescriptor(description=text, read_only=True)
-        loop[name.split(".", 1)[1]] = node.declare_parameter(name, default, descriptor).value
+        values[name] = declare(node, name, default, _DESCRIPTIONS.get(name, ""), dynamic=name in _DYNAMIC)
+    loop = {name.split(".", 1)[1]: declare(node, name, default, text) for name, (default, text) in LOOP_DEFAULTS.items()}
     cfg = Config().override(**{k: v for k, v in values.items() if k not in ("trigger.B", "trigger.eta")})
     cfg.values["trigger.B"] = None if values["trigger.B"] is None else float(values["trigger.B"])
     cfg.values["trigger.eta"] = None if values["trigger.eta"] is None else float(values["trigger.eta"])
@@ -70,40 +77,11 @@ def declare_parameters(node) -> tuple[Config, dict]:
     return cfg, loop
 
 
-def quiet_design(cfg: Config, plant):
-    """The design; conditions missed by rounding are logged by the node, not warned twice."""
-    import warnings
-
-    from pbetc_core.design import DesignWarning
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        return cfg.design(plant)
-
-
-def sensor_period(cfg: Config, loop: dict) -> float:
-    """The profile sampling period: loop.sensor_period, else dt (h for PETC)."""
-    if loop["sensor_period"] > 0:
-        period = float(loop["sensor_period"])
-    else:
-        period = cfg["trigger.h"] if cfg["trigger.strategy"].endswith("petc") else cfg["plant.dt"]
-    ratio = period / cfg["plant.dt"]
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ParameterError(f"violated: loop.sensor_period must be a positive multiple of plant.dt "
-                             f"(got {period!r}, dt={cfg['plant.dt']!r})")
-    if cfg["trigger.strategy"].endswith("petc"):
-        per_check = cfg["trigger.h"] / period
-        if abs(per_check - round(per_check)) > 1e-9 or round(per_check) < 1:
-            raise ParameterError(f"violated: for PETC loop.sensor_period must divide trigger.h, so that a sample "
-                                 f"exists at every t = n h (petwq) (got {period!r}, h={cfg['trigger.h']!r})")
-    return period
-
-
 class CpuMeter:
     """CPU seconds of this process since ``mark()`` (the first sample), not counting start-up."""
 
-    def __init__(self):
-        self.start = None
+    def __init__(self) -> None:
+        self.start: float | None = None
 
     def mark(self) -> None:
         if self.start is None:
@@ -113,42 +91,30 @@ class CpuMeter:
         return time.process_time() - self.start if self.start is not None else 0.0
 
 
-def profile_publishers(node) -> int:
+def profile_publishers(node: Node) -> int:
     """Publishers of the profile this node sees (the peers' half of the start handshake).
 
     The last count is kept, so counters still work while the context shuts down.
     """
-    import rclpy
-
-    import msg_schemas as ms
-
     if rclpy.ok(context=node.context):
-        node._pbetc_profile_publishers = node.count_publishers(ms.PROFILE.name)
-    return getattr(node, "_pbetc_profile_publishers", 0)
+        node._pbetc_profile_publishers = node.count_publishers(ms.PROFILE.name)  # type: ignore[attr-defined]
+    return int(getattr(node, "_pbetc_profile_publishers", 0))
 
 
-def ready_peers(statuses: dict, wanted) -> set[str]:
+def ready_peers(statuses: dict[str, dict[str, Any]], wanted: Sequence[str] | set[str]) -> set[str]:
     """Names in ``wanted`` whose decoded /diagnostics status says they see the profile publisher."""
     return {name.rsplit("/", 1)[-1] for name, status in statuses.items()
             if name.rsplit("/", 1)[-1] in wanted and status["values"].get("profile_publishers", 0) >= 1}
 
 
-def write_summary(path: str, payload: dict) -> None:
-    if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(path).with_suffix(".tmp")
-        tmp.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-        tmp.replace(path)
-
-
 _STOP = threading.Event()
 
 
-def _request_stop(signum, frame) -> None:
+def _request_stop(signum: int, frame: object) -> None:
     _STOP.set()
 
 
-def wait_until(node, executor, predicate: Callable[[], bool], timeout: float, what: str) -> None:
+def wait_until(executor: Executor, predicate: Callable[[], bool], timeout: float, what: str) -> None:
     """Spin until ``predicate()``; raise TimeoutError naming ``what`` (KeyboardInterrupt on SIGINT/SIGTERM)."""
     deadline = time.monotonic() + timeout
     while not predicate():
@@ -159,7 +125,7 @@ def wait_until(node, executor, predicate: Callable[[], bool], timeout: float, wh
         executor.spin_once(timeout_sec=0.05)
 
 
-def make_executor(events: bool = True):
+def make_executor(events: bool = True) -> Executor:
     """EventsExecutor where rclpy has it (several times the default executor's throughput here).
 
     Only ``spin_once`` is used: in these wheels ``EventsExecutor.spin()`` runs no
@@ -171,29 +137,20 @@ def make_executor(events: bool = True):
             return EventsExecutor()
         except ImportError:  # pragma: no cover
             pass
-    from rclpy.executors import SingleThreadedExecutor
     return SingleThreadedExecutor()
 
 
-def run_node(factory: Callable[[], object], name: str, events_executor: bool = True) -> int:
+def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
+             events_executor: bool = True) -> int:
     """Start a node built by ``factory``, spin until SIGINT/SIGTERM or the node finishes; exit code.
 
-    Parameter errors are printed as ``<name>: error: violated: ...`` and give exit code 2.
-    SIGINT/SIGTERM only set a flag that the spin loop checks every 0.1 s, so the node
-    leaves between callbacks, writes its summary and exits 0 (rclpy's own handlers
-    shut the context down mid-spin, which the EventsExecutor reports as an error).
+    ``args`` go to ``rclpy.init`` (``None``: sys.argv), as in ROS 2's examples. Parameter errors are
+    printed as ``<name>: error: violated: ...`` with exit code 2, a start-up timeout with code 3.
+    SIGINT/SIGTERM only set a flag that the spin loop checks every 0.1 s, so the node leaves
+    between callbacks, writes its summary and exits 0. Anything else is a bug: it propagates
+    (traceback, exit code 1) after the summary has been written.
     """
-    from rclpy.signals import SignalHandlerOptions
-
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    try:
-        from rclpy._rclpy_pybind11 import RCLError
-    except ImportError:  # pragma: no cover
-        RCLError = RuntimeError
-
-    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _request_stop)
     signal.signal(signal.SIGTERM, _request_stop)
     node = None
@@ -213,9 +170,6 @@ def run_node(factory: Callable[[], object], name: str, events_executor: bool = T
     except TimeoutError as exc:
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         code = 3
-    except (RCLError, RuntimeError):
-        if rclpy.ok() and not _STOP.is_set():
-            raise
     finally:
         if node is not None:
             try:

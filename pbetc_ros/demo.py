@@ -4,52 +4,117 @@ Runs the paper's example (or ``--config``) for ``--horizon`` simulated seconds,
 stops the nodes cleanly and prints the communication summary. The demo
 process itself is a small rclpy node that watches ``/diagnostics`` to know
 when the plant has finished and the trigger and monitor have caught up.
+A node that crashed (no summary, or a non-zero exit code) is reported as
+crashed with its exit code and the tail of its log, never as zeros.
 """
 from __future__ import annotations
 
-import json
+import argparse
 import math
-import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import IO, Any, TypedDict
 
-from .launch import Graph, private_domain_id
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
 
-DEMO_KEYS = ("strategy", "horizon_s", "updates", "boundary_input_sent", "boundary_input_received",
-             "profile_messages", "lost_samples", "avg_dwell_s", "min_dwell_s", "reduction_factor",
-             "barrier_respected", "actuation_delay_p50_s", "actuation_delay_p99_s")
+import msg_schemas as ms
+from pbetc_core.config import load_config
+from pbetc_core.output import Progress, write_json
+from pbetc_core.validation import ParameterError
+
+from . import PAPER_EXAMPLE_YAML
+from .analysis import analyze_bag
+from .launch import Graph, NodeProcess, private_domain_id
+from .summaries import NodeOutcome, status_key
+
+__all__ = ["DemoSummary", "DEMO_KEYS", "StatusWatcher", "run_graph", "summarize", "print_summary", "demo"]
+
+
+class CrashReport(TypedDict):
+    exit_code: int | None
+    log_tail: str
+
+
+class DemoSummary(TypedDict):
+    """The demo's summary (``--json``; undefined values, and values of a crashed node, are null)."""
+
+    strategy: str | None
+    c: float | None
+    horizon_s: float
+    sensor_period_s: float | None
+    real_time_factor: float | None
+    updates: int | None
+    boundary_input_sent: int | None
+    boundary_input_received: int | None
+    profile_messages: int | None
+    profile_received_by_trigger: int | None
+    lost_samples: int | None
+    rejected_samples: int | None
+    avg_dwell_s: float | None
+    min_dwell_s: float | None
+    reduction_factor: float | None
+    barrier_respected: bool | None
+    monitor_updates: int | None
+    monitor_crosscheck_max_rel_V: float | None
+    monitor_crosscheck_compared: int | None
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    bytes: dict[str, int | None]
+    exit_codes: dict[str, int | None]
+    crashed: dict[str, CrashReport]
+    wall_s: float | None
+
+
+class DemoBagSummary(DemoSummary, total=False):
+    """With a recording, every communication figure comes from the bag; with --compare-regular, the R run."""
+
+    source: str
+    bag: str
+    boundary_input_recorded: int
+    profile_recorded: int
+    profile_every: int
+    rates_hz_sim: dict[str, float | None]
+    recorded_counts: dict[str, int]
+    recorder_written: dict[str, int]
+    regular_strategy: str
+    regular_updates: int | None
+    reduction_vs_regular: float | None
+    out_dir: str
+
+
+DEMO_KEYS: tuple[str, ...] = tuple(sorted(DemoSummary.__required_keys__))
+"""Keys every demo summary has."""
 
 
 class StatusWatcher:
     """Latest /diagnostics status per name, for waiting on events instead of sleeping."""
 
-    def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        import msg_schemas as ms
-
+    def __init__(self, domain_id: int) -> None:
         self.context = rclpy.Context()
-        from rclpy.signals import SignalHandlerOptions
-
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("pbetc_demo", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.latest: dict[str, dict] = {}
+        self.latest: dict[str, dict[str, Any]] = {}
         self.node.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self._on_status,
                                       ms.DIAGNOSTICS.qos_profile())
-        self._decode = ms.decode_status
 
-    def _on_status(self, msg) -> None:
-        self.latest.update(self._decode(msg))
+    def _on_status(self, msg: Any) -> None:
+        self.latest.update(ms.decode_status(msg))
 
-    def values(self, name: str) -> dict:
-        return self.latest.get(name, {}).get("values", {})
+    def values(self, name: str) -> dict[str, Any]:
+        return dict(self.latest.get(name, {}).get("values", {}))
 
-    def wait(self, predicate, timeout: float, what: str, nodes=()) -> None:
+    def wait(self, predicate: Callable[[], bool], timeout: float, what: str,
+             nodes: Sequence[NodeProcess] = ()) -> None:
+        """Spin until ``predicate()``; RuntimeError (with the log's tail) if a node in ``nodes`` exits first."""
         deadline = time.monotonic() + timeout
         while not predicate():
             for n in nodes:
@@ -68,14 +133,15 @@ class StatusWatcher:
 
 def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, horizon: float,
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
-              progress=None, extra: dict | None = None, record: bool = False, compression: str = "zstd",
-              profile_every: int = 1) -> dict:
-    """Run one closed loop over DDS and return the per-node summaries and exit codes.
+              progress: Callable[[float], None] | None = None, extra: dict[str, Any] | None = None,
+              record: bool = False, compression: str = "zstd", profile_every: int = 1) -> dict[str, Any]:
+    """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
+    ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
 
     ``record``: a recorder node writes every topic to ``out/bag`` (started first, stopped last).
     """
-    params = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
-              "loop.real_time_factor": float(real_time_factor)}
+    params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
+                              "loop.real_time_factor": float(real_time_factor)}
     if c is not None:
         params["trigger.c"] = float(c)
     if sensor_period:
@@ -83,6 +149,7 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     params.update(extra or {})
     graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params)
     watcher = StatusWatcher(graph.domain_id)
+    wall_s = None
     try:
         peers = ["trigger", "monitor"]
         recorder = None
@@ -100,7 +167,7 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         t0 = time.monotonic()
         wall = horizon / real_time_factor
 
-        def finished():
+        def finished() -> bool:
             v = watcher.values("pbetc/plant")
             if progress:
                 progress(min(1.0, float(v.get("sim_time", 0.0)) / horizon))
@@ -109,14 +176,14 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", nodes)
         sent = int(watcher.values("pbetc/plant")["profile_messages_sent"])
 
-        def caught_up():
+        def caught_up() -> bool:
             tv, mv = watcher.values("pbetc/trigger"), watcher.values("pbetc/monitor")
             seen = tv.get("samples", 0) + tv.get("lost_samples", 0) + tv.get("rejected", 0)
-            done = seen >= sent and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
+            done = bool(seen >= sent and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0))
             if recorder is not None:
                 rv = watcher.values("pbetc/recorder")
-                done = done and rv.get("received/pbetc/profile", 0) >= sent and \
-                    rv.get("received/pbetc/boundary_input", 0) >= tv.get("boundary_input_sent", 0)
+                done = done and rv.get(status_key("received", ms.PROFILE.name), 0) >= sent and \
+                    rv.get(status_key("received", ms.BOUNDARY_INPUT.name), 0) >= tv.get("boundary_input_sent", 0)
             return done
 
         try:
@@ -129,95 +196,100 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             codes = graph.stop()
         finally:
             watcher.close()
-    result = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id,
-              **{name: node.summary() for name, node in graph.nodes.items()}}
+    outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
+    result: dict[str, Any] = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id, "outcomes": outcomes,
+                              **{name: o["summary"] for name, o in outcomes.items()}}
     if record:
         result["bag"] = str(Path(out) / "bag")
     return result
 
 
-def _message_sizes() -> dict:
-    """Serialized CDR bytes of one message per topic (profile of the shipped grid size)."""
-    import numpy as np
-    from rclpy.serialization import serialize_message
-
-    import msg_schemas as ms
+def message_sizes(nodes: int) -> dict[str, int]:
+    """Serialized CDR bytes of one message per topic, for a profile of ``nodes`` grid values."""
     return {
-        "profile": len(serialize_message(ms.encode_profile(1.0, np.zeros(201)))),
+        "profile": len(serialize_message(ms.encode_profile(1.0, np.zeros(nodes)))),
         "boundary_input": len(serialize_message(ms.encode_boundary_input(1.0, 0.5, 3))),
         "clock": len(serialize_message(ms.CLOCK.msg_class()(clock=ms.seconds_to_stamp(1.0)))),
     }
 
 
-def summarize(run: dict, horizon: float) -> dict:
+def _crashed(outcomes: dict[str, NodeOutcome]) -> dict[str, CrashReport]:
+    return {name: {"exit_code": o["exit_code"], "log_tail": o["log_tail"]} for name, o in outcomes.items()
+            if o["summary"] is None or o["exit_code"] != 0}
+
+
+def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
     """The demo summary; with a bag, every communication figure comes from the bag."""
-    p, t, m = run.get("plant", {}), run.get("trigger", {}), run.get("monitor", {})
-    if run.get("bag"):
-        return _summarize_bag(run, horizon)
-    sent_profiles = int(p.get("profile_messages_sent", 0))
-    inputs = int(t.get("boundary_input_sent", 0))
-    lost = int(t.get("lost_samples", 0)) + max(0, sent_profiles - int(t.get("samples", 0)) - int(t.get("lost_samples", 0))
-                                               - int(t.get("rejected", 0)))
-    sizes = _message_sizes()
-    nodes = p.get("profile_bytes_sent", 0) // 8 // max(sent_profiles, 1) or 201
-    profile_bytes = sizes["profile"] + 8 * (nodes - 201)
-    out = {
-        "strategy": t.get("strategy"), "c": t.get("c"), "horizon_s": horizon,
-        "sensor_period_s": p.get("sensor_period"), "real_time_factor": p.get("real_time_factor"),
-        "updates": int(t.get("updates", 0)), "boundary_input_sent": inputs,
-        "boundary_input_received": int(p.get("boundary_input_received", 0)),
-        "profile_messages": sent_profiles, "profile_received_by_trigger": int(t.get("samples", 0)),
-        "lost_samples": lost, "rejected_samples": int(t.get("rejected", 0)),
-        "avg_dwell_s": t.get("avg_dwell_s"), "min_dwell_s": t.get("min_dwell_s"),
-        "reduction_factor": sent_profiles / inputs if inputs else math.nan,
-        "barrier_respected": bool(m.get("barrier_respected", False)),
-        "monitor_updates": m.get("updates"), "monitor_crosscheck_max_rel_V": m.get("crosscheck_max_rel_V"),
-        "monitor_crosscheck_compared": m.get("crosscheck_compared"),
-        "actuation_delay_p50_s": p.get("actuation_delay_p50_s"), "actuation_delay_p99_s": p.get("actuation_delay_p99_s"),
-        "bytes": {"/pbetc/profile": sent_profiles * profile_bytes, "/pbetc/boundary_input": inputs * sizes["boundary_input"],
-                  "/clock": int(p.get("clock_messages_sent", 0)) * sizes["clock"]},
-        "exit_codes": run.get("codes"), "wall_s": run.get("wall_s"),
+    p, t, m = run.get("plant"), run.get("trigger"), run.get("monitor")
+    outcomes: dict[str, NodeOutcome] = run.get("outcomes", {})
+
+    def get(summary: dict[str, Any] | None, key: str) -> Any:
+        return None if summary is None else summary.get(key)
+
+    sent_profiles, inputs = get(p, "profile_messages_sent"), get(t, "boundary_input_sent")
+    lost = None
+    if p is not None and t is not None:
+        lost = int(t["lost_samples"]) + max(0, sent_profiles - int(t["samples"]) - int(t["lost_samples"])
+                                            - int(t["rejected"]))
+    sizes = message_sizes(int(p["profile_bytes_sent"]) // 8 // max(sent_profiles, 1)) if p is not None else None
+    out: DemoBagSummary = {
+        "strategy": get(t, "strategy"), "c": get(t, "c"), "horizon_s": horizon,
+        "sensor_period_s": get(p, "sensor_period"), "real_time_factor": get(p, "real_time_factor"),
+        "updates": get(t, "updates"), "boundary_input_sent": inputs,
+        "boundary_input_received": get(p, "boundary_input_received"),
+        "profile_messages": sent_profiles, "profile_received_by_trigger": get(t, "samples"),
+        "lost_samples": lost, "rejected_samples": get(t, "rejected"),
+        "avg_dwell_s": get(t, "avg_dwell_s"), "min_dwell_s": get(t, "min_dwell_s"),
+        "reduction_factor": sent_profiles / inputs if sent_profiles is not None and inputs else None,
+        "barrier_respected": get(m, "barrier_respected"),
+        "monitor_updates": get(m, "updates"), "monitor_crosscheck_max_rel_V": get(m, "crosscheck_max_rel_V"),
+        "monitor_crosscheck_compared": get(m, "crosscheck_compared"),
+        "actuation_delay_p50_s": get(p, "actuation_delay_p50_s"),
+        "actuation_delay_p99_s": get(p, "actuation_delay_p99_s"),
+        "bytes": {
+            ms.PROFILE.name: sent_profiles * sizes["profile"] if sizes and sent_profiles is not None else None,
+            ms.BOUNDARY_INPUT.name: inputs * sizes["boundary_input"] if sizes and inputs is not None else None,
+            ms.CLOCK.name: int(p["clock_messages_sent"]) * sizes["clock"] if sizes and p is not None else None},
+        "exit_codes": dict(run.get("codes", {})), "crashed": _crashed(outcomes), "wall_s": run.get("wall_s"),
     }
+    if run.get("bag") and run.get("recorder") is not None:
+        _add_bag(out, run)
     return out
 
 
-def _summarize_bag(run: dict, horizon: float) -> dict:
-    from .bag import analyze_bag
-
-    out = summarize({k: v for k, v in run.items() if k != "bag"}, horizon)
+def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
     bag = analyze_bag(run["bag"])
     topics = bag["topics"]
-    prof, inp = topics.get("/pbetc/profile", {}), topics.get("/pbetc/boundary_input", {})
-    every = int(run.get("recorder", {}).get("profile_every", 1))
+    prof, inp = topics.get(ms.PROFILE.name), topics.get(ms.BOUNDARY_INPUT.name)
     out.update({
         "source": "bag", "bag": run["bag"],
-        "updates": bag["updates"], "boundary_input_sent": int(run.get("trigger", {}).get("boundary_input_sent", 0)),
-        "boundary_input_recorded": inp.get("count", 0), "profile_recorded": prof.get("count", 0),
-        "profile_every": every, "avg_dwell_s": bag["avg_dwell_s"], "min_dwell_s": bag["min_dwell_s"],
-        "reduction_factor": bag["reduction_factor"], "barrier_respected": bool(bag["barrier_respected"])
-        if bag["barrier_respected"] is not None else out["barrier_respected"],
+        "updates": bag["updates"], "boundary_input_recorded": inp["count"] if inp else 0,
+        "profile_recorded": prof["count"] if prof else 0, "profile_every": int(run["recorder"]["profile_every"]),
+        "avg_dwell_s": bag["avg_dwell_s"], "min_dwell_s": bag["min_dwell_s"],
+        "reduction_factor": bag["reduction_factor"],
         "bytes": {name: v["bytes"] for name, v in topics.items()},
         "rates_hz_sim": {name: v["rate_hz"] for name, v in topics.items()},
         "recorded_counts": {name: v["count"] for name, v in topics.items()},
-        "recorder_written": run.get("recorder", {}).get("written", {}),
+        "recorder_written": run["recorder"]["written"],
     })
-    return out
+    if bag["barrier_respected"] is not None:
+        out["barrier_respected"] = bool(bag["barrier_respected"])
 
 
-class _Fmt(dict):
+class _Fmt(dict):  # type: ignore[type-arg]
     """Summary values for printing: missing or non-numeric values print as n/a."""
 
-    def __getitem__(self, key):
+    def __getitem__(self, key: str) -> _Value:
         return _Value(self.get(key))
 
 
 class _Value:
-    def __init__(self, value):
+    def __init__(self, value: Any) -> None:
         self.value = value
 
     def __format__(self, spec: str) -> str:
         v = self.value
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
             try:
                 return format(v, spec)
             except ValueError:
@@ -228,13 +300,17 @@ class _Value:
         return "n/a" if self.value is None else str(self.value)
 
 
-def print_summary(summary: dict, stream=sys.stdout) -> None:
+def print_summary(summary: DemoBagSummary, stream: IO[str] = sys.stdout) -> None:
     w, s = stream.write, _Fmt(summary)
     w(f"pbetc demo: {s['strategy']} c={s['c']:g}, {s['horizon_s']:g} s simulated at real-time factor "
       f"{s['real_time_factor']:g}, sensor period {s['sensor_period_s']:g} s ({s['wall_s']:.1f} s wall)\n")
+    for name, crash in summary["crashed"].items():
+        tail = "\n".join("      " + line for line in crash["log_tail"].splitlines()[-12:])
+        w(f"  CRASHED: {name} (exit code {crash['exit_code']}); its values are n/a. Last lines of its log:\n{tail}\n")
     w(f"  profile messages       {s['profile_messages']:8d}  (trigger received {s['profile_received_by_trigger']}, "
       f"lost {s['lost_samples']}, rejected {s['rejected_samples']})\n")
-    w(f"  boundary inputs        {s['boundary_input_sent']:8d}  sent, {s['boundary_input_received']} received by the plant\n")
+    w(f"  boundary inputs        {s['boundary_input_sent']:8d}  sent, {s['boundary_input_received']} received by "
+      "the plant\n")
     w(f"  control updates        {s['updates']:8d}  (monitor: {s['monitor_updates']}); avg dwell "
       f"{s['avg_dwell_s']:.4f} s, min {s['min_dwell_s']:.4f} s\n")
     w(f"  reduction factor       {s['reduction_factor']:8.1f}x  fewer boundary-input messages than a periodic "
@@ -247,11 +323,11 @@ def print_summary(summary: dict, stream=sys.stdout) -> None:
         for topic, n in summary["recorded_counts"].items():
             rate = summary["rates_hz_sim"].get(topic)
             rate_text = f"{rate:10.2f} Hz (sim)" if rate is not None and rate == rate else " " * 19
-            w(f"    {topic:24s} {n:8d} msgs {rate_text} {summary['bytes'][topic]:12d} bytes\n")
+            w(f"    {topic:24s} {n:8d} msgs {rate_text} {_Value(summary['bytes'][topic]):12d} bytes\n")
     else:
         for topic, n in summary["bytes"].items():
-            w(f"  bytes {topic:22s} {n:10d}\n")
-    ms_ = {k: (1e3 * summary[k] if isinstance(summary.get(k), (int, float)) else None)
+            w(f"  bytes {topic:22s} {_Value(n):10d}\n")
+    ms_ = {k: (1e3 * v if isinstance(v := summary.get(k), (int, float)) else None)
            for k in ("actuation_delay_p50_s", "actuation_delay_p99_s")}
     w(f"  actuation delay        p50 {_Value(ms_['actuation_delay_p50_s']):.3f} ms, p99 "
       f"{_Value(ms_['actuation_delay_p99_s']):.3f} ms (simulation time)\n")
@@ -260,48 +336,42 @@ def print_summary(summary: dict, stream=sys.stdout) -> None:
     w(f"  node exit codes        {s['exit_codes']}\n")
 
 
-def demo(args) -> int:
-    from pbetc_core.cli import Progress, _finite, _write_json
-    from pbetc_core.config import load_config
-
-    from . import PAPER_EXAMPLE_YAML
-
-    from pbetc_core.validation import ParameterError
-
+def demo(args: argparse.Namespace) -> int:
     for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
                      (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
                      (args.profile_every >= 1, f"--profile-every >= 1 (got {args.profile_every!r})")):
         if not ok:
             raise ParameterError(f"violated: {text}")
-    if args.out and not args.no_record and (Path(args.out) / "bag").exists() and any((Path(args.out) / "bag").iterdir()):
-        raise ParameterError(f"{Path(args.out) / 'bag'} already holds a bag; choose another --out or remove it")
+    bag_dir = Path(args.out) / "bag" if args.out else None
+    if bag_dir is not None and not args.no_record and bag_dir.exists() and any(bag_dir.iterdir()):
+        raise ParameterError(f"{bag_dir} already holds a bag; choose another --out or remove it")
     params_file = str(args.config or PAPER_EXAMPLE_YAML)
-    cfg = load_config(params_file)
-    strategy = args.strategy or cfg["trigger.strategy"]
-    cfg = cfg.override(**{"trigger.strategy": strategy, "trigger.c": args.c})
-    cfg.design(allow_violations=False)  # fail here, with the CLI's message, before starting processes
+    cfg = load_config(params_file).override(**{"trigger.strategy": args.strategy, "trigger.c": args.c})
+    strategy = cfg.strategy
+    cfg.scenario(sensor_period=args.sensor_period, coarse=True)  # fail here, with the CLI's message, before any process
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
     progress = Progress()
-    run = run_graph(out, params_file, strategy=strategy, c=args.c, horizon=args.horizon,
+    run = run_graph(out, params_file, strategy=strategy.name, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                    progress=lambda f: progress(strategy, f), record=not args.no_record,
+                    progress=lambda f: progress(strategy.name, f), record=not args.no_record,
                     compression=args.compression, profile_every=args.profile_every)
     progress.done()
     summary = summarize(run, args.horizon)
-    if args.compare_regular and strategy.startswith("p-"):
-        regular = "r-" + strategy.split("-", 1)[1]
+    if args.compare_regular and strategy.performance:
+        regular = strategy.regular().name
         run_r = run_graph(out / "regular", params_file, strategy=regular, c=0.0, horizon=args.horizon,
                           real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
                           progress=lambda f: progress(regular, f))
         progress.done()
         reg = summarize(run_r, args.horizon)
         summary.update(regular_strategy=regular, regular_updates=reg["updates"],
-                       reduction_vs_regular=reg["updates"] / max(summary["updates"], 1))
+                       reduction_vs_regular=reg["updates"] / max(summary["updates"] or 0, 1)
+                       if reg["updates"] is not None else None)
+        summary["crashed"].update({f"regular {k}": v for k, v in reg["crashed"].items()})
     summary["out_dir"] = str(out)
-    (out / "summary.json").write_text(json.dumps(_finite(summary), indent=2) + "\n")
+    write_json(out / "summary.json", summary)
     if args.json:
-        _write_json(args.json, _finite(summary))
+        write_json(args.json, summary)
     print_summary(summary)
     print(f"  logs and node summaries in {out}")
-    bad = [n for n, code in summary["exit_codes"].items() if code != 0]
-    return 1 if bad or summary["lost_samples"] else 0
+    return 1 if summary["crashed"] or summary["lost_samples"] else 0

@@ -8,20 +8,27 @@ in ``<out>/<node>.json`` at shutdown. Discovery stays on this machine
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
+from typing import Any
+
+from .summaries import NodeOutcome, read_summary
+
+__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph"]
+
+LOG_TAIL_CHARS = 3000
+"""How much of a node's log an outcome keeps (the end, where a crash shows)."""
+
 
 def private_domain_id(salt: int = 0) -> int:
     """A domain id in 101..200 derived from the pid (and ``salt``), away from the default 0."""
     return 101 + (os.getpid() * 7 + salt) % 100
 
 
-def ros_environment(domain_id: int, log_dir: Path, base: dict | None = None) -> dict:
+def ros_environment(domain_id: int, log_dir: Path, base: dict[str, str] | None = None) -> dict[str, str]:
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -31,7 +38,7 @@ def ros_environment(domain_id: int, log_dir: Path, base: dict | None = None) -> 
     return env
 
 
-def _param_arg(name: str, value) -> str:
+def _param_arg(name: str, value: Any) -> str:
     if isinstance(value, bool):
         text = "true" if value else "false"
     elif isinstance(value, (list, tuple)):
@@ -46,8 +53,8 @@ def _param_arg(name: str, value) -> str:
 class NodeProcess:
     """One node process; ``stop`` sends SIGINT and waits."""
 
-    def __init__(self, kind: str, out: Path, env: dict, params_file: str | None, params: dict,
-                 name: str | None = None):
+    def __init__(self, kind: str, out: Path, env: dict[str, str], params_file: str | None, params: dict[str, Any],
+                 name: str | None = None) -> None:
         self.kind, self.name, self.out = kind, name or kind, out
         self.summary_path = out / f"{self.name}.json"
         self.log_path = out / f"{self.name}.log"
@@ -70,7 +77,7 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, timeout: float = 5.0, sig=signal.SIGINT) -> int:
+    def stop(self, timeout: float = 5.0, sig: int = signal.SIGINT) -> int:
         """Signal the node and wait; SIGKILL only if it does not exit within ``timeout``."""
         if self.alive():
             self.proc.send_signal(sig)
@@ -82,23 +89,26 @@ class NodeProcess:
         self.log.close()
         return self.proc.returncode
 
-    def summary(self) -> dict:
-        try:
-            return json.loads(self.summary_path.read_text())
-        except (OSError, ValueError):
-            return {}
+    def summary(self) -> dict[str, Any] | None:
+        """The node's summary file, or None if it wrote none (it crashed, or was killed)."""
+        return read_summary(self.summary_path)
 
     def output(self) -> str:
         if not self.log.closed:
             self.log.flush()
         return self.log_path.read_text(errors="replace")
 
+    def outcome(self) -> NodeOutcome:
+        """Exit code (None while running), summary and the tail of the log."""
+        return {"name": self.name, "exit_code": self.proc.poll(), "summary": self.summary(),
+                "log_tail": self.output()[-LOG_TAIL_CHARS:]}
+
 
 class Graph:
     """A set of node processes sharing one private domain, parameter file and output folder."""
 
     def __init__(self, out: Path, params_file: str | None = None, domain_id: int | None = None,
-                 params: dict | None = None):
+                 params: dict[str, Any] | None = None) -> None:
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.domain_id = private_domain_id() if domain_id is None else domain_id
@@ -106,7 +116,7 @@ class Graph:
         self.params_file, self.params = params_file, dict(params or {})
         self.nodes: dict[str, NodeProcess] = {}
 
-    def start(self, kind: str, name: str | None = None, **params) -> NodeProcess:
+    def start(self, kind: str, name: str | None = None, **params: Any) -> NodeProcess:
         """Start ``pbetc_ros.<kind>``; ``name`` renames the node (and its status, log and summary)."""
         node = NodeProcess(kind, self.out, self.env, self.params_file, {**self.params, **params}, name)
         self.nodes[node.name] = node
@@ -128,21 +138,9 @@ class Graph:
         stop_from(0)
         return codes
 
-    def __enter__(self):
+    def __enter__(self) -> Graph:
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
-
-def wait_for(predicate, timeout: float, what: str, poll: float = 0.05, alive=()) -> None:
-    """Poll ``predicate`` until true; TimeoutError naming ``what``; RuntimeError if a node in ``alive`` died."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        for node in alive:
-            if not node.alive():
-                raise RuntimeError(f"{node.name} exited with code {node.proc.returncode} while waiting for {what}:\n"
-                                   + node.output()[-3000:])
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{what} within {timeout:g} s")
-        time.sleep(poll)

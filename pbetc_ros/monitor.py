@@ -6,43 +6,40 @@ PerformanceTracker with the one m-integration rule), with the events taken from
 status shows it has handled that sample and every input up to it has arrived,
 so inputs and samples pair up whatever order DDS delivers the two topics in.
 Cross-checks V and W against the trigger's status, WARNs when V exceeds the
-barrier, logs (rate-limited) and publishes its own status on /diagnostics.
+barrier (for every variant: the robust one tolerates W < 0 in its trigger, but whether
+V stayed below the barrier is still the truth to report), logs (rate-limited) and
+publishes its own status on /diagnostics.
 """
 from __future__ import annotations
 
 import math
 import sys
-import time
 from collections import deque
+from typing import Any
 
 import numpy as np
+
 import msg_schemas as ms
-from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
+from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
 from pbetc_core.simulate import dwell_statistics
 
-from .common import profile_publishers, quiet_design, run_node, sensor_period
+from .common import profile_publishers, run_node
 from .node import PbetcNode, ProfileStream
+from .summaries import MonitorSummary
 
 
 class MonitorNode(PbetcNode):
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__("monitor")
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        self.trigger_status = "pbetc/" + self.declare_parameter(
-            "loop.trigger_name", "trigger", ParameterDescriptor(description="node name of the trigger to follow",
-                                                                read_only=True)).value
-        self.log_period = self.declare_parameter(
-            "loop.log_period", 2.0, ParameterDescriptor(description="wall seconds between console lines",
-                                                        read_only=True)).value
-        plant = self.cfg.plant()
-        self.design = quiet_design(self.cfg, plant)
-        self.nodes = plant.grid.nodes
-        self.period = sensor_period(self.cfg, self.loop)
+        self.trigger_status = "pbetc/" + self.param("loop.trigger_name", "trigger", "node name of the trigger to follow")
+        self.log_period = self.param("loop.log_period", 2.0, "wall seconds between console lines")
+        scenario = self.scenario()
+        self.design = scenario.design
+        self.period = scenario.sensor_period
         self.functionals = ProfileFunctionals(self.design)
-        self.tracker = PerformanceTracker(self.design, self.cfg.effective_c, self.cfg["trigger.robust"])
+        self.tracker = PerformanceTracker(self.design, scenario.c, scenario.strategy.robust)
         self.state = self.tracker.state
-        self.pending: deque = deque()
+        self.pending: deque[Samples] = deque()
         self.inputs: dict[int, tuple[float, float]] = {}
         self.input_by_stamp: dict[int, float] = {}  # t_j in ns -> U_j
         self.inputs_complete = 0  # inputs 0..inputs_complete-1 have all arrived
@@ -56,7 +53,7 @@ class MonitorNode(PbetcNode):
         self.V = self.W = float("nan")
         self.input_checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
-        self.stream = ProfileStream(self.nodes, self.period, self.warn)
+        self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
@@ -68,7 +65,7 @@ class MonitorNode(PbetcNode):
     def _key(t: float) -> int:
         return int(round(t * 1e9))
 
-    def on_profile(self, msg) -> None:
+    def on_profile(self, msg: Any) -> None:
         got = self.stream.accept(msg)
         if got is None:
             return
@@ -77,7 +74,7 @@ class MonitorNode(PbetcNode):
         self.pending.append(self.functionals(t, u))
         self.drain()
 
-    def on_input(self, msg) -> None:
+    def on_input(self, msg: Any) -> None:
         got = self.input_checker.accept(ms.decode_boundary_input, msg)
         if got is None:
             self.warn(f"rejected boundary input: {self.input_checker.last_error}")
@@ -89,7 +86,7 @@ class MonitorNode(PbetcNode):
             self.inputs_complete += 1
         self.drain()
 
-    def on_status(self, msg) -> None:
+    def on_status(self, msg: Any) -> None:
         status = ms.decode_status(msg).get(self.trigger_status)
         if status is None:
             return
@@ -114,7 +111,7 @@ class MonitorNode(PbetcNode):
             if sent is not None:
                 self.max_input_diff = max(self.max_input_diff, abs(sent - st.U))
             self.processed += 1
-            if not st.robust and self.tracker.barrier_violated():
+            if self.tracker.barrier_violated():
                 self.barrier_violations += 1
                 self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
             reported = self.trigger_reported.pop(key, None)
@@ -128,13 +125,14 @@ class MonitorNode(PbetcNode):
                 self.compared += 1
             self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.tracker.event_times)}")
 
-    def counters(self) -> dict:
+    def counters(self) -> MonitorSummary:
         times = np.asarray(self.tracker.event_times)
         return {
-            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending), "lost_samples": self.stream.lost,
-            "rejected": self.stream.rejected + self.input_checker.rejected,
+            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending),
+            "lost_samples": self.stream.lost, "rejected": self.stream.rejected + self.input_checker.rejected,
             "updates": len(self.tracker.event_times), "boundary_input_received": len(self.inputs),
-            "V": self.V, "W": self.W, "t": float(self.state.t) if self.processed else -1.0,
+            "V": self.V if self.processed else None, "W": self.W if self.processed else None,
+            "t": float(self.state.t) if self.processed else -1.0,
             **dwell_statistics(times),
             "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
@@ -143,13 +141,13 @@ class MonitorNode(PbetcNode):
             "event_times": times.tolist(),
         }
 
-    def status(self, c: dict) -> tuple[int, str, float]:
+    def status(self, c: Any) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if (self.barrier_violations or self.stream.lost) else ms.LEVEL_OK
         return level, "barrier violated" if self.barrier_violations else "ok", max(c["t"], 0.0)
 
 
-def main(args=None) -> int:
-    return run_node(MonitorNode, "monitor")
+def main(args: list[str] | None = None) -> int:
+    return run_node(MonitorNode, "monitor", args)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,28 @@
-"""The shape every pbetc node shares: parameters, status on /diagnostics, counters at shutdown."""
+"""The shape every pbetc node shares: parameters, the scenario, status on /diagnostics, summary at shutdown."""
 from __future__ import annotations
 
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+from rclpy.executors import Executor
 from rclpy.node import Node
 
 import msg_schemas as ms
+from pbetc_core.output import write_json
+from pbetc_core.scenario import Scenario
 
-from .common import CpuMeter, declare_parameters, write_summary
+from .common import CpuMeter, declare, declare_parameters
+from .summaries import status_values
+
+__all__ = ["PbetcNode", "ProfileStream"]
 
 
 class PbetcNode(Node):
     """Declares the pbetc parameters, publishes ``pbetc/<node name>`` status every
     ``loop.telemetry_period`` and writes ``counters()`` to ``loop.summary_file`` at shutdown."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str) -> None:
         super().__init__(name)
         self.cfg, self.loop = declare_parameters(self)
         self.cpu = CpuMeter()
@@ -21,41 +31,55 @@ class PbetcNode(Node):
                                                 ms.DIAGNOSTICS.qos_profile())
         self.create_timer(self.loop["telemetry_period"], self.publish_status)
 
-    def start(self, executor) -> None:
+    def param(self, name: str, default: Any, description: str) -> Any:
+        """Declare one more read-only parameter of this node (:func:`pbetc_ros.common.declare`)."""
+        return declare(self, name, default, description)
+
+    def scenario(self) -> Scenario:
+        """The run the parameters describe, at the coarsest sensor period the strategy allows unless
+        ``loop.sensor_period`` is set; design conditions missed by rounding are logged as warnings."""
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            scenario = self.cfg.scenario(sensor_period=self.loop["sensor_period"] or None, coarse=True)
+        for w in caught:
+            self.get_logger().warning(str(w.message))
+        for name, value in scenario.design.chosen.items():
+            self.get_logger().info(f"trigger.{name} not given: designed as {value:.6g}")
+        return scenario
+
+    def start(self, executor: Executor) -> None:
         """Called once before spinning; the plant waits for its peers here."""
 
-    def counters(self) -> dict:
+    def counters(self) -> Mapping[str, Any]:
         raise NotImplementedError
 
-    def status(self, counters: dict) -> tuple[int, str, float]:
+    def status(self, counters: Mapping[str, Any]) -> tuple[int, str, float]:
         """(level, message, simulation time) of the status message."""
         return ms.LEVEL_OK, "running", 0.0
-
-    def status_values(self, counters: dict) -> dict:
-        """The scalar counters (booleans as 0/1) as status key-values."""
-        return {k: int(v) if isinstance(v, bool) else v for k, v in counters.items() if isinstance(v, (int, float))}
 
     def publish_status(self) -> None:
         c = self.counters()
         level, text, t = self.status(c)
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, self.status_values(c), t))
+        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, status_values(c), t))
 
     def shutdown(self) -> None:
-        write_summary(self.loop["summary_file"], self.counters())
+        if self.loop["summary_file"]:
+            write_json(self.loop["summary_file"], self.counters())
 
 
 class ProfileStream:
     """Intake of ``/pbetc/profile``: decode, reject and count malformed samples (with a
     rate-limited warning), count gaps in the stamps (multiples of the sensor period) as lost."""
 
-    def __init__(self, nodes: int, period: float, warn):
+    def __init__(self, nodes: int, period: float, warn: ms.RateLimitedWarner) -> None:
         self.nodes, self.period, self.warn = nodes, period, warn
         self.checker = ms.StreamChecker(strict=True)
         self.samples = self.lost = 0
         self.last_index = -1
-        self.first_t = self.last_t = None
+        self.first_t: float | None = None
+        self.last_t: float | None = None
 
-    def accept(self, msg):
+    def accept(self, msg: Any) -> tuple[float, Any] | None:
         """(t, u) of a good sample, None for a rejected one."""
         got = self.checker.accept(ms.decode_profile, msg, self.nodes)
         if got is None:

@@ -12,39 +12,33 @@ from __future__ import annotations
 import math
 import sys
 import time
+from typing import Any
 
 import numpy as np
+from rclpy.executors import Executor
 
 import msg_schemas as ms
-from pbetc_core.design import require_assumption1
 from pbetc_core.model import PlantModel
 
-from .common import ready_peers, run_node, sensor_period, wait_until
+from .common import ready_peers, run_node, wait_until
 from .node import PbetcNode
+from .summaries import PlantSummary
 
 
 class PlantNode(PbetcNode):
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__("plant")
-        from rcl_interfaces.msg import ParameterDescriptor
-
-        self.exit_at_horizon = bool(self.declare_parameter(
+        self.exit_at_horizon = bool(self.param(
             "loop.exit_at_horizon", False,
-            ParameterDescriptor(description="exit once the horizon is reached (default: idle until stopped, "
-                                            "so late inputs are still counted)", read_only=True)).value)
-        self.peers = list(self.declare_parameter(
-            "loop.wait_for", ["trigger"],
-            ParameterDescriptor(description="nodes that must see the profile before the clock starts",
-                                read_only=True)).value)
-        plant = self.cfg.plant()
-        require_assumption1(plant)
-        self.model = PlantModel(plant, self.cfg["plant.dt"])
-        self.u = self.cfg.initial_profile(plant)
-        if plant.theta2:
-            self.u[0] = 0.0
-        self.nodes = plant.grid.nodes
-        self.period = sensor_period(self.cfg, self.loop)
-        self.stride = int(round(self.period / self.cfg["plant.dt"]))
+            "exit once the horizon is reached (default: idle until stopped, so late inputs are still counted)"))
+        self.peers = list(self.param("loop.wait_for", ["trigger"],
+                                     "nodes that must see the profile before the clock starts"))
+        scenario = self.scenario()
+        self.model = PlantModel(scenario.design.plant, scenario.dt)
+        self.u = np.array(scenario.u0)
+        self.nodes = scenario.design.plant.grid.nodes
+        self.period = scenario.sensor_period
+        self.stride = scenario.stride
         self.clock_every = max(1, int(round(self.loop["clock_period"] / self.period)))
         self.clock_sent = 0
         horizon = self.loop["horizon"]
@@ -74,12 +68,12 @@ class PlantNode(PbetcNode):
         """Hook for disturbance studies: returns the profile to continue from (none by default)."""
         return u
 
-    def on_status(self, msg) -> None:
+    def on_status(self, msg: Any) -> None:
         self.peer_ready |= ready_peers(ms.decode_status(msg), self.peers)
 
-    def start(self, executor) -> None:
+    def start(self, executor: Executor) -> None:
         timeout = self.loop["match_timeout"]
-        wait_until(self, executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
+        wait_until(executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
                    and self.peer_ready >= set(self.peers), timeout,
                    f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}")
         self.get_logger().info(
@@ -123,7 +117,7 @@ class PlantNode(PbetcNode):
     def sim_time(self) -> float:
         return max(self.n, 0) * self.period
 
-    def on_input(self, msg) -> None:
+    def on_input(self, msg: Any) -> None:
         got = self.checker.accept(ms.decode_boundary_input, msg)
         if got is None:
             self.warn(f"rejected boundary input: {self.checker.last_error}")
@@ -137,26 +131,30 @@ class PlantNode(PbetcNode):
         self.delays.append(self.sim_time - t_j)
         self.input_times.append(t_j)
 
-    def counters(self) -> dict:
+    def counters(self) -> PlantSummary:
         d = np.asarray(self.delays)
-        delay = (lambda f: float(f(d))) if d.size else (lambda f: None)
+
+        def delay(q: float) -> float | None:
+            return float(np.percentile(d, q)) if d.size else None
+
         return {
-            "node": "plant", "cpu_s": self.cpu.seconds(), "sensor_period": self.period, "real_time_factor": self.loop["real_time_factor"],
-            "horizon_s": self.loop["horizon"], "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
+            "node": "plant", "cpu_s": self.cpu.seconds(), "sensor_period": self.period,
+            "real_time_factor": self.loop["real_time_factor"], "horizon_s": self.loop["horizon"],
+            "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
             "clock_messages_sent": self.clock_sent, "boundary_input_received": self.inputs_received,
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
-            "actuation_delay_p50_s": delay(lambda a: np.percentile(a, 50)),
-            "actuation_delay_p99_s": delay(lambda a: np.percentile(a, 99)), "actuation_delay_max_s": delay(np.max), "finished": int(self.done), "sim_time": self.sim_time,
+            "actuation_delay_p50_s": delay(50), "actuation_delay_p99_s": delay(99),
+            "actuation_delay_max_s": delay(100), "finished": self.done, "sim_time": self.sim_time,
             "input_times": list(self.input_times),
         }
 
-    def status(self, c: dict) -> tuple[int, str, float]:
+    def status(self, c: Any) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
         return level, "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers"), self.sim_time
 
 
-def main(args=None) -> int:
-    return run_node(PlantNode, "plant")
+def main(args: list[str] | None = None) -> int:
+    return run_node(PlantNode, "plant", args)
 
 
 if __name__ == "__main__":

@@ -18,48 +18,42 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from typing import Any
+
+import rclpy
 
 import msg_schemas as ms
+from pbetc_core.validation import ParameterError
 
-from .bag import BagError, BagWriter
+from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, BagError, BagWriter
 from .common import profile_publishers, run_node
 from .node import PbetcNode
+from .summaries import RecorderSummary
 
 
 class RecorderNode(PbetcNode):
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__("recorder")
-        from rcl_interfaces.msg import ParameterDescriptor
-
-
-        def param(name, default, text):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=text, read_only=True)).value
-
-        output = param("record.output", "", "bag folder to create (default: pbetc_bag_<date>)")
-        compression = param("record.compression", "zstd", "chunk compression: zstd, lz4 or none")
-        self.profile_every = int(param("record.profile_every", 1, "keep every N-th profile message"))
-        names = list(param("record.topics", [t.name for t in ms.ALL_TOPICS], "topics to record"))
+        output = self.param("record.output", "", "bag folder to create (default: pbetc_bag_<date>)")
+        compression = self.param("record.compression", "zstd", "chunk compression: zstd, lz4 or none")
+        self.profile_every = int(self.param("record.profile_every", 1, "keep every N-th profile message"))
+        names = list(self.param("record.topics", [t.name for t in ms.ALL_TOPICS], "topics to record"))
         if self.profile_every < 1:
-            from pbetc_core.validation import ParameterError
             raise ParameterError(f"violated: record.profile_every >= 1 (got {self.profile_every})")
         known = {t.name: t for t in ms.ALL_TOPICS}
         unknown = [n for n in names if n not in known]
         if unknown:
-            from pbetc_core.validation import ParameterError
             raise ParameterError(f"violated: record.topics must be pbetc topics ({', '.join(known)}); got {unknown}")
         topics = [known[n] for n in names]
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
-        custom = {"pbetc/config": self.cfg.to_yaml(), "profile_every": str(self.profile_every),
+        custom = {CONFIG_KEY: self.cfg.to_yaml(), PROFILE_EVERY_KEY: str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}
         try:
             self.writer = BagWriter(self.path, topics, compression=compression, custom_data=custom)
         except BagError as exc:
-            from pbetc_core.validation import ParameterError
             raise ParameterError(f"record.output / record.compression: {exc}") from None
         self.received = {t.name: 0 for t in topics}
         self.skipped_profiles = 0
-        import rclpy
-
         self.taker = rclpy.create_node(f"{self.get_name()}_take", context=self.context)
         self.subscriptions_to_take = []
         for topic in topics:
@@ -86,24 +80,17 @@ class RecorderNode(PbetcNode):
                     self.writer.write(name, data, int(info.get("received_timestamp") or now),
                                       int(info.get("source_timestamp") or now))
 
-    def counters(self) -> dict:
+    def counters(self) -> RecorderSummary:
         return {"node": "recorder", "cpu_s": self.cpu.seconds(), "bag": str(self.path),
                 "profile_publishers": profile_publishers(self),
                 "received": dict(self.received), "written": dict(self.writer.counts),
                 "bytes": dict(self.writer.bytes), "profile_every": self.profile_every,
                 "written_total": sum(self.writer.counts.values())}
 
-    def status_values(self, c: dict) -> dict:
-        return {"profile_publishers": c["profile_publishers"], "written_total": c["written_total"],
-                **{f"written{k}": v for k, v in c["written"].items()},
-                **{f"received{k}": v for k, v in c["received"].items()}}
-
-    def status(self, c: dict) -> tuple[int, str, float]:
+    def status(self, c: Any) -> tuple[int, str, float]:
         return ms.LEVEL_OK, f"writing {self.path}", 0.0
 
     def shutdown(self) -> None:
-        import rclpy
-
         if rclpy.ok(context=self.context):
             self.take_all()
         self.writer.close()
@@ -111,8 +98,8 @@ class RecorderNode(PbetcNode):
         self.taker.destroy_node()
 
 
-def main(args=None) -> int:
-    return run_node(RecorderNode, "recorder")
+def main(args: list[str] | None = None) -> int:
+    return run_node(RecorderNode, "recorder", args)
 
 
 if __name__ == "__main__":

@@ -10,37 +10,31 @@ sequence are counted as lost. Status (V, W, m, updates, dwell) goes to
 from __future__ import annotations
 
 import sys
-import time
+from typing import Any
 
 import numpy as np
+
 import msg_schemas as ms
 from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.simulate import dwell_statistics
-from pbetc_core.triggers import make_trigger
 
-from .common import profile_publishers, quiet_design, run_node, sensor_period
+from .common import profile_publishers, run_node
 from .node import PbetcNode, ProfileStream
+from .summaries import TriggerSummary
 
 
 class TriggerNode(PbetcNode):
-    def __init__(self):
+    def __init__(self) -> None:
         super().__init__("trigger")
-        plant = self.cfg.plant()
-        self.design = quiet_design(self.cfg, plant)
-        for name, value in self.design.chosen.items():
-            self.get_logger().info(f"trigger.{name} not given: designed as {value:.6g}")
-        for cond in self.design.conditions.values():
-            if not cond.ok:
-                self.get_logger().warning(f"design condition ({cond.name}) misses by {cond.relative:.3%}: {cond.statement}")
-        self.nodes = plant.grid.nodes
-        self.period = sensor_period(self.cfg, self.loop)
+        scenario = self.scenario()
+        self.design = scenario.design
+        self.period = scenario.sensor_period
         self.functionals = ProfileFunctionals(self.design)
-        self.trigger = make_trigger(self.cfg["trigger.strategy"], self.design, self.cfg.effective_c,
-                                    self.cfg["trigger.robust"])
+        self.trigger = scenario.make_trigger()
         self.started = False
         self.inputs_sent = 0
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
-        self.stream = ProfileStream(self.nodes, self.period, self.warn)
+        self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
@@ -48,7 +42,7 @@ class TriggerNode(PbetcNode):
             f"{self.trigger.name} c={self.trigger.c:g}: tau={self.design.tau:.5g} s, b*={self.design.b_star:.5g}, "
             f"sensor period {self.period:g} s")
 
-    def on_profile(self, msg) -> None:
+    def on_profile(self, msg: Any) -> None:
         got = self.stream.accept(msg)
         if got is None:
             return
@@ -65,31 +59,32 @@ class TriggerNode(PbetcNode):
         self.input_pub.publish(ms.encode_boundary_input(t, U, self.trigger.updates - 1))
         self.inputs_sent += 1
 
-    def counters(self) -> dict:
+    def counters(self) -> TriggerSummary:
         st = self.trigger.state
         times = np.array([e[0] for e in self.trigger.events])
         started = self.started
         return {
-            "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c, "sensor_period": self.period,
-            "profile_publishers": profile_publishers(self),
+            "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c,
+            "sensor_period": self.period, "profile_publishers": profile_publishers(self),
             "samples": self.stream.samples, "lost_samples": self.stream.lost,
             "first_sample_t": self.stream.first_t, "last_sample_t": self.stream.last_t,
-            "rejected": self.stream.rejected, "rejected_by_reason": dict(self.stream.checker.counts), "updates": self.trigger.updates,
-            "boundary_input_sent": self.inputs_sent, "t": st.t if started else -1.0,
-            "V": float(st.barrier(st.t) - st.W) if started else float("nan"),
-            "W": float(st.W) if started else float("nan"), "m": float(st.m) if started else float("nan"),
-            "barrier": float(st.barrier(st.t)) if started else float("nan"),
+            "rejected": self.stream.rejected, "rejected_by_reason": dict(self.stream.checker.counts),
+            "updates": self.trigger.updates, "boundary_input_sent": self.inputs_sent,
+            "t": st.t if started else -1.0,
+            "V": float(st.barrier(st.t) - st.W) if started else None,
+            "W": float(st.W) if started else None, "m": float(st.m) if started else None,
+            "barrier": float(st.barrier(st.t)) if started else None,
             **dwell_statistics(times),
             "event_times": times.tolist(), "inputs": [e[1] for e in self.trigger.events],
         }
 
-    def status(self, c: dict) -> tuple[int, str, float]:
+    def status(self, c: Any) -> tuple[int, str, float]:
         level = ms.LEVEL_WARN if (self.stream.lost or self.stream.rejected) else ms.LEVEL_OK
         return level, f"{c['updates']} updates" if self.started else "waiting for profile", max(c["t"], 0.0)
 
 
-def main(args=None) -> int:
-    return run_node(TriggerNode, "trigger")
+def main(args: list[str] | None = None) -> int:
+    return run_node(TriggerNode, "trigger", args)
 
 
 if __name__ == "__main__":

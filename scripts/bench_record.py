@@ -25,6 +25,7 @@ from pbetc_ros import PAPER_EXAMPLE_YAML  # noqa: E402
 from pbetc_ros.bag import BagWriter, bag_info  # noqa: E402
 from pbetc_ros.demo import StatusWatcher  # noqa: E402
 from pbetc_ros.launch import Graph, private_domain_id  # noqa: E402
+from pbetc_ros.summaries import status_key  # noqa: E402
 
 DEMO_PROFILE_RATE = 2000.0  # 1 ms sensor period at real-time factor 2
 
@@ -50,7 +51,8 @@ def one_rate(out: Path, rate: float, seconds: float, domain: int) -> dict:
             pub.publish(msg)
         send_s = time.monotonic() - t0
         try:
-            watcher.wait(lambda: watcher.values("pbetc/recorder").get("received/pbetc/profile", 0) >= n_total, 30,
+            watcher.wait(lambda: watcher.values("pbetc/recorder").get(status_key("received", ms.PROFILE.name), 0)
+                         >= n_total, 30,
                          "the recorder to receive everything", [recorder])
         except TimeoutError:
             pass
@@ -73,7 +75,7 @@ def bag_bytes_per_second(out: Path) -> dict:
 
     cfg = load_config(None)
     plant = cfg.plant()
-    model, u = PlantModel(plant, 0.001), cfg.initial_profile(plant)
+    model, u = PlantModel(plant, cfg["plant.dt"]), cfg.initial_profile(plant)
     payloads = []
     for n in range(2000):
         payloads.append(serialize_message(ms.encode_profile(n * 1e-3, u)))

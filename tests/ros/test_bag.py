@@ -3,7 +3,6 @@ analyzed offline, truncated (SIGKILL) and repaired, and bad input."""
 from __future__ import annotations
 
 import shutil
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -11,12 +10,11 @@ import pytest
 from rclpy.serialization import serialize_message
 
 import msg_schemas as ms
-from pbetc_core import ProfileFunctionals, load_config, make_trigger
-from pbetc_core.design import DesignWarning
+from pbetc_core import ProfileFunctionals, load_config
 from pbetc_core.model import PlantModel
 from pbetc_ros import PAPER_EXAMPLE_YAML
-from pbetc_ros.bag import (BagError, BagWriter, analyze_bag, bag_info, decode, load_metadata, plot_analysis,
-                           read_messages, repair_bag)
+from pbetc_ros.analysis import analyze_bag, plot_analysis
+from pbetc_ros.bag import BagError, BagWriter, bag_info, decode, load_metadata, read_messages, repair_bag
 
 HORIZON = 3.0
 NS = 1_000_000_000
@@ -25,13 +23,11 @@ NS = 1_000_000_000
 def closed_loop(horizon: float = HORIZON):
     """Paper example, p-cetc c = 1, stepped one dt at a time: profiles, events and the trigger's V."""
     cfg = load_config(PAPER_EXAMPLE_YAML)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        design = cfg.design()
-    dt = cfg["plant.dt"]
+    scenario = cfg.scenario()
+    design, dt = scenario.design, scenario.dt
     model, F = PlantModel(design.plant, dt), ProfileFunctionals(design)
-    trig = make_trigger(cfg["trigger.strategy"], design, cfg.effective_c)
-    u = cfg.initial_profile(design.plant)
+    trig = scenario.make_trigger()
+    u = np.array(scenario.u0)
     trig.start(F(0.0, u))
     profiles, V = [(0.0, u)], [float(trig.state.lyapunov(F(0.0, u).nw2[0], trig.state.m))]
     for n in range(1, int(round(horizon / dt)) + 1):

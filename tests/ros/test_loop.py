@@ -1,22 +1,15 @@
 """The closed loop over DDS: rates, loss accounting, agreement with pbetc simulate, monitor cross-check."""
-import warnings
-
 import numpy as np
 import pytest
 
 from pbetc_core import load_config, simulate
-from pbetc_core.design import DesignWarning
 from pbetc_ros import PAPER_EXAMPLE_YAML
 from pbetc_ros.demo import run_graph, summarize
 
 
 def simulate_like(strategy, c, horizon, sensor_period):
     cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": c})
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        design = cfg.design()
-    return simulate(design, cfg.initial_profile(), strategy=strategy, c=c, horizon=horizon,
-                    sensor_period=sensor_period)
+    return simulate(cfg.scenario(sensor_period=sensor_period), horizon=horizon)
 
 
 @pytest.mark.parametrize("strategy, horizon, rtf, period", [

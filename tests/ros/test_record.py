@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from pbetc_ros import PAPER_EXAMPLE_YAML
-from pbetc_ros.bag import analyze_bag, repair_bag
+from pbetc_ros.analysis import analyze_bag
+from pbetc_ros.bag import repair_bag
 from pbetc_ros.demo import StatusWatcher, run_graph, summarize
 from pbetc_ros.launch import Graph
+from pbetc_ros.summaries import status_key
 from tests.ros.test_loop import simulate_like
 
 HORIZON, RTF = 8.0, 2.0
@@ -94,7 +96,7 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
                                                                "loop.telemetry_period": 0.2}) as graph:
         monitor = graph.start("monitor", name="monitor_replay")  # the bag holds the live monitor's status
         sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
-                      wait_for=["monitor_replay"], domain_id=domain_id, timeout=60)
+                      wait_for=["monitor_replay"], domain_id=domain_id, timeout=60).sent
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
         try:
@@ -115,7 +117,7 @@ def _start_recording(tmp_path, domain_id):
     plant = graph.start("plant", **{"loop.wait_for": ["trigger", "recorder"]})
     watcher = StatusWatcher(domain_id)
     try:
-        watcher.wait(lambda: watcher.values("pbetc/recorder").get("written/pbetc/profile", 0) > 3000, 60,
+        watcher.wait(lambda: watcher.values("pbetc/recorder").get(status_key("written", "/pbetc/profile"), 0) > 3000, 60,
                      "the recorder to write 3000 profiles", [recorder, trigger, plant])
     finally:
         watcher.close()

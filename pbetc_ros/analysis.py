@@ -1,0 +1,226 @@
+"""Offline analysis of a pbetc bag (``pbetc analyze``): rates, events, dwell times, V/W vs barrier, plots.
+
+Needs no ROS graph (only rclpy's deserializer). V, W and the barrier are recomputed from the
+recorded profiles and input stamps with pbetc_core (``ProfileFunctionals``, ``PerformanceTracker``:
+the same m rule as the trigger and the monitor) and the parameter file embedded in the bag.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, TypedDict
+
+import numpy as np
+
+import msg_schemas as ms
+from pbetc_core.config import Config
+from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
+from pbetc_core.model import Grid
+from pbetc_core.simulate import dwell_statistics
+from pbetc_core.validation import ParameterError
+
+from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, bag_info, decode, read_messages
+
+__all__ = ["BagAnalysis", "TopicStats", "analyze_bag", "plot_analysis", "print_analysis"]
+_TRACE_POINTS = 5000
+
+
+class TopicStats(TypedDict):
+    type: str
+    count: int
+    bytes: int
+    rate_hz: float | None  # in simulation time, from the stamps; None below two messages
+
+
+class BagAnalysis(TypedDict, total=False):
+    """What :func:`analyze_bag` returns (and ``--json`` writes; undefined values are null)."""
+
+    path: str
+    topics: dict[str, TopicStats]
+    updates: int
+    event_times: list[float]
+    avg_dwell_s: float
+    min_dwell_s: float
+    max_dwell_s: float
+    sensor_period_s: float | None
+    horizon_s: float | None
+    reduction_factor: float | None
+    profile_every: int
+    rejected: dict[str, int]
+    barrier_respected: bool | None
+    barrier_note: str | None
+    max_V_over_barrier: float | None
+    profile_gaps: int
+    traces: dict[str, Any]
+
+
+def _decimate(n: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n - 1, min(n, _TRACE_POINTS)).round().astype(int)) if n else np.zeros(0, int)
+
+
+def _rate(stamps_ns: list[int]) -> float | None:
+    if len(stamps_ns) < 2 or max(stamps_ns) == min(stamps_ns):
+        return None
+    return (len(stamps_ns) - 1) / ((max(stamps_ns) - min(stamps_ns)) / 1e9)
+
+
+def analyze_bag(bag_path: Path | str) -> BagAnalysis:
+    """Offline analysis of a pbetc bag (no ROS graph): rates, events, dwell times, V/W vs barrier.
+
+    V, W and the barrier are unavailable (None, with a reason in ``barrier_note``) without the
+    config in custom_data[CONFIG_KEY] or when only every N-th profile was recorded
+    (custom_data[PROFILE_EVERY_KEY] > 1).
+    """
+    info = bag_info(bag_path)
+    custom = info["custom_data"]
+    every = int(float(custom.get(PROFILE_EVERY_KEY, "1") or 1))
+    stamps: dict[str, list[int]] = {}
+    prof_ns: list[int] = []
+    prof_u: list[np.ndarray] = []
+    inputs: list[tuple[int, float, int]] = []
+    rejected: dict[str, int] = {}
+    for msg in read_messages(bag_path):
+        obj = decode(msg)
+        try:
+            if msg.topic == ms.CLOCK.name:
+                stamps.setdefault(msg.topic, []).append(ms.stamp_to_nanoseconds(obj.clock))
+                continue
+            header = getattr(obj, "header", None)
+            t_ns = ms.stamp_to_nanoseconds(header.stamp) if header is not None else msg.log_time_ns
+            stamps.setdefault(msg.topic, []).append(t_ns)
+            if msg.topic == ms.PROFILE.name:
+                _, u = ms.decode_profile(obj, int(obj.width))
+                prof_ns.append(t_ns)
+                prof_u.append(u)
+            elif msg.topic == ms.BOUNDARY_INPUT.name:
+                _, U, j = ms.decode_boundary_input(obj)
+                inputs.append((t_ns, U, j))
+        except ms.DecodeError as exc:
+            rejected[f"{msg.topic}:{exc.reason}"] = rejected.get(f"{msg.topic}:{exc.reason}", 0) + 1
+    topics: dict[str, TopicStats] = {
+        name: {"type": t["type"], "count": t["count"], "bytes": t["bytes"], "rate_hz": _rate(stamps.get(name, []))}
+        for name, t in info["topics"].items()}
+    order = np.argsort(np.array(prof_ns, dtype=np.int64), kind="stable")
+    p_ns = np.array(prof_ns, dtype=np.int64)[order]
+    p_t = p_ns / 1e9
+    inputs.sort()
+    ev = [t / 1e9 for t, _, _ in inputs]
+    period = float(np.median(np.diff(p_t))) if len(p_t) > 1 else None
+    horizon = float(p_t[-1] - p_t[0]) if len(p_t) else None
+    reduction: float | None
+    if not inputs:
+        reduction = None
+    elif every > 1:
+        reduction = len(p_t) * every / len(inputs)
+    else:
+        reduction = (round(horizon / period) + 1) / len(inputs) if period and horizon is not None else None
+    profiles = np.stack([prof_u[i] for i in order]) if len(order) else np.zeros((0, 11))
+    norm_u = np.sqrt(Grid(profiles.shape[1]).norm2(profiles)) if len(order) else np.zeros(0)
+    result: BagAnalysis = {
+        "path": info["path"], "topics": topics, "updates": len(inputs), "event_times": ev,
+        **dwell_statistics(ev),  # type: ignore[typeddict-item]
+        "sensor_period_s": period, "horizon_s": horizon, "reduction_factor": reduction,
+        "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
+        "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,
+    }
+    idx = _decimate(len(p_t))
+    traces: dict[str, Any] = {"t": p_t[idx].tolist(), "norm_u": norm_u[idx].tolist(),
+                              "V": None, "W": None, "barrier": None}
+    reason = None
+    if every > 1:
+        reason = f"only every {every}-th profile was recorded; m cannot be integrated exactly"
+    elif CONFIG_KEY not in custom:
+        reason = f"custom_data has no {CONFIG_KEY!r}"
+    elif not len(p_t):
+        reason = "no profiles recorded"
+    if reason is None:
+        try:
+            cfg = Config.from_yaml(custom[CONFIG_KEY], f"custom_data {CONFIG_KEY!r} of {info['path']}")
+            design = cfg.design()
+        except ParameterError as exc:
+            reason = f"custom_data {CONFIG_KEY!r} is unusable: {exc}".splitlines()[0]
+        else:
+            F = ProfileFunctionals(design)
+            strategy = cfg.strategy
+            tracker = PerformanceTracker(design, cfg.effective_c, strategy.robust)
+            S = F(p_t, profiles)
+            updates = {t for t, _, _ in inputs}
+            V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
+            barrier = tracker.state.barrier(p_t)
+            violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
+            traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
+            result["barrier_respected"] = not violated
+            result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
+            unmatched = len(updates - set(p_ns.tolist()))
+            if strategy.robust:
+                reason = "robust variant: W < 0 is allowed, barrier_respected is informational"
+            elif unmatched:
+                reason = f"{unmatched} input stamps match no recorded profile stamp"
+            elif result["profile_gaps"]:
+                reason = f"{result['profile_gaps']} gaps in the profile stamps: m integrated across them"
+    result["barrier_note"] = reason
+    result["traces"] = traces
+    return result
+
+
+def print_analysis(result: BagAnalysis, bag: str) -> None:
+    """The analysis as ``pbetc analyze`` prints it."""
+    def num(key: str, fmt: str) -> str:
+        value = result.get(key)
+        return format(value, fmt) if isinstance(value, (int, float)) and math.isfinite(value) else "n/a"
+
+    period = result.get("sensor_period_s")
+    print(f"bag {bag}: {result.get('horizon_s') or 0:g} s of simulation time, sensor period "
+          f"{period if period is not None else float('nan'):g} s")
+    for name, t in result["topics"].items():
+        rate = t.get("rate_hz")
+        rate_text = f"{rate:10.3f} Hz" if isinstance(rate, float) and math.isfinite(rate) else " " * 13
+        print(f"  {name:24s} {t['count']:8d} msgs {rate_text} (sim)  {t['bytes']:12d} bytes")
+    print(f"  updates {result['updates']}   dwell min/mean/max {num('min_dwell_s', '.4f')} / "
+          f"{num('avg_dwell_s', '.4f')} / {num('max_dwell_s', '.4f')} s")
+    print(f"  reduction factor {num('reduction_factor', '.1f')}x against a periodic controller at the sensor rate")
+    held = result.get("barrier_respected")
+    print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
+          + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+
+
+def plot_analysis(result: BagAnalysis, out_dir: Path | str) -> list[Path]:
+    """PNGs of an analyze_bag result: V vs barrier (log y), ||u||, dwell times, cumulative updates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tr, ev = result["traces"], result["event_times"]
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        path = out_dir / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    if tr.get("V") is not None:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.semilogy(tr["t"], tr["barrier"], "k--", label="barrier e^{-b* t} V(0)")
+        ax.semilogy(tr["t"], tr["V"], label="V(t)")
+        ax.set(xlabel="t [s]", ylabel="V", title="Lyapunov function and performance barrier")
+        ax.legend()
+        save(fig, "v_barrier.png")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(tr["t"], tr["norm_u"])
+    ax.set(xlabel="t [s]", ylabel="||u||", title="L2 norm of the profile")
+    save(fig, "norm_u.png")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    if len(ev) > 1:
+        ax.plot(ev[1:], np.diff(ev), "o", ms=3)
+    ax.set(xlabel="event time [s]", ylabel="dwell time [s]", title="Inter-event times")
+    save(fig, "dwell.png")
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.step(ev, np.arange(1, len(ev) + 1), where="post")
+    ax.set(xlabel="t [s]", ylabel="updates", title="Cumulative input updates")
+    save(fig, "updates.png")
+    return written

@@ -1,0 +1,128 @@
+"""The ROS commands of ``pbetc``: demo, run, analyze, replay, bag.
+
+Registered in the ``pbetc.commands`` entry-point group (see :mod:`pbetc_core.cli`).
+This module imports no ROS package itself, so ``pbetc --help`` lists these commands
+on a machine without rclpy; running one there says which extra to install.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+from pbetc_core.cli import add_config_arguments
+from pbetc_core.output import strict_json, write_json
+from pbetc_core.strategy import STRATEGIES
+from pbetc_core.validation import ParameterError
+
+__all__ = ["register", "NODES"]
+
+NODES = ("plant", "trigger", "monitor", "recorder")
+"""The node executables (``ros2 run pbetc_ros <node>``)."""
+
+
+def _ros_module(name: str) -> ModuleType:
+    """``pbetc_ros.<name>``, or a ParameterError saying the ROS extra is missing."""
+    try:
+        return importlib.import_module(f"pbetc_ros.{name}")
+    except ImportError as exc:
+        raise ParameterError(f"this command needs the ROS extras (pip install 'pbetc[ros]'): {exc}") from None
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    demo = _ros_module("demo")
+    try:
+        return int(demo.demo(args))
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    module = _ros_module(args.node)
+    return int(module.main([f"pbetc_ros/{args.node}", *args.ros_args]))
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    analysis, bag = _ros_module("analysis"), _ros_module("bag")
+    try:
+        result = analysis.analyze_bag(args.bag)
+        plots = analysis.plot_analysis(result, Path(args.plot)) if args.plot else []
+    except bag.BagError as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        write_json(args.json, result)
+    analysis.print_analysis(result, args.bag)
+    for p in plots:
+        print(f"  wrote {p}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    replay, bag = _ros_module("replay"), _ros_module("bag")
+    try:
+        outcome = replay.replay(args.bag, rate=args.rate, topics=args.topics, wait_for=args.wait_for)
+    except (bag.BagError, TimeoutError) as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    replay.print_outcome(outcome)
+    return 130 if outcome.interrupted else 0
+
+
+def cmd_bag_repair(args: argparse.Namespace) -> int:
+    bag = _ros_module("bag")
+    try:
+        report = bag.repair_bag(args.bag, Path(args.out) if args.out else None)
+    except bag.BagError as exc:
+        print(f"pbetc: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(strict_json(report), indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """demo, run, analyze, replay, bag."""
+    p = sub.add_parser("demo", help="plant, trigger and monitor as ROS 2 processes over DDS (the main job)")
+    add_config_arguments(p, allow_violations=False)
+    p.add_argument("--horizon", type=float, default=60.0, metavar="T", help="simulated seconds (default 60)")
+    p.add_argument("--real-time-factor", type=float, default=2.0, metavar="R",
+                   help="simulated seconds per wall second (default 2)")
+    p.add_argument("--sensor-period", type=float, metavar="S", help="profile period (default dt; h for PETC)")
+    p.add_argument("--compare-regular", action="store_true", help="also run the regular (c = 0) trigger")
+    p.add_argument("--no-record", action="store_true", help="do not record the traffic to DIR/bag")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="bag chunk compression")
+    p.add_argument("--profile-every", type=int, default=1, metavar="N",
+                   help="record every N-th profile message (default 1: all)")
+    p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
+    p.add_argument("--json", metavar="FILE", help="write the summary as JSON (undefined values are null)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")
+    p.add_argument("node", choices=NODES)
+    p.add_argument("ros_args", nargs=argparse.REMAINDER, help="--ros-args --params-file FILE -p name:=value ...")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("analyze", help="communication, dwell times and V/W from a recorded bag (no ROS graph)")
+    p.add_argument("bag", metavar="BAG", help="bag folder (or its .mcap file)")
+    p.add_argument("--json", metavar="FILE", help="write the analysis as JSON (undefined values are null)")
+    p.add_argument("--plot", metavar="DIR", help="write V vs barrier, ||u||, dwell times and updates as PNGs")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("replay", help="republish a bag with its original timing and QoS (like ros2 bag play)")
+    p.add_argument("bag", metavar="BAG")
+    p.add_argument("--rate", type=float, default=1.0, metavar="R", help="speed factor (default 1)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    p.add_argument("--wait-for", nargs="*", default=[], metavar="NODE",
+                   help="wait until these pbetc nodes see the replayed profile before starting")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("bag", help="bag maintenance")
+    bag_sub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+    q = bag_sub.add_parser("repair", help="recover every complete chunk of a bag whose recorder was killed")
+    q.add_argument("bag", metavar="BAG")
+    q.add_argument("--out", metavar="DIR", help="write the repaired bag here (default: repair in place)")
+    q.set_defaults(func=cmd_bag_repair)

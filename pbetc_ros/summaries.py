@@ -1,0 +1,142 @@
+"""What the pbetc nodes report, declared once: their summaries (``loop.summary_file`` JSON at shutdown)
+and the scalar status values they publish on ``/diagnostics``.
+
+Producers build these TypedDicts; the demo, the benchmarks and the tests read them by the same
+keys. Values that can be undefined (a dwell time before the second event, V before the first
+sample) are ``None`` in the JSON files, which are strict JSON (see :mod:`pbetc_core.output`).
+In a status message, a per-topic count ``received: {"/pbetc/profile": 3}`` is the key
+``status_key("received", "/pbetc/profile")``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypedDict
+
+__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "NodeOutcome", "status_key",
+           "status_values", "read_summary"]
+
+
+class PlantSummary(TypedDict):
+    node: str
+    cpu_s: float
+    sensor_period: float
+    real_time_factor: float
+    horizon_s: float
+    profile_messages_sent: int
+    profile_bytes_sent: int
+    clock_messages_sent: int
+    boundary_input_received: int
+    boundary_input_missed: int
+    boundary_input_rejected: dict[str, int]
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    actuation_delay_max_s: float | None
+    finished: bool
+    sim_time: float
+    input_times: list[float]
+
+
+class TriggerSummary(TypedDict):
+    node: str
+    cpu_s: float
+    strategy: str
+    c: float
+    sensor_period: float
+    profile_publishers: int
+    samples: int
+    lost_samples: int
+    first_sample_t: float | None
+    last_sample_t: float | None
+    rejected: int
+    rejected_by_reason: dict[str, int]
+    updates: int
+    boundary_input_sent: int
+    t: float  # simulation time of the last sample (-1 before the first)
+    V: float | None
+    W: float | None
+    m: float | None
+    barrier: float | None
+    avg_dwell_s: float | None
+    min_dwell_s: float | None
+    max_dwell_s: float | None
+    event_times: list[float]
+    inputs: list[float]
+
+
+class MonitorSummary(TypedDict):
+    node: str
+    cpu_s: float
+    processed: int
+    pending: int
+    lost_samples: int
+    rejected: int
+    updates: int
+    boundary_input_received: int
+    V: float | None
+    W: float | None
+    t: float
+    avg_dwell_s: float | None
+    min_dwell_s: float | None
+    max_dwell_s: float | None
+    barrier_violations: int
+    barrier_respected: bool
+    crosscheck_compared: int
+    crosscheck_max_rel_V: float
+    crosscheck_max_rel_W: float
+    max_input_difference: float
+    profile_publishers: int
+    event_times: list[float]
+
+
+class RecorderSummary(TypedDict):
+    node: str
+    cpu_s: float
+    bag: str
+    profile_publishers: int
+    received: dict[str, int]
+    written: dict[str, int]
+    bytes: dict[str, int]
+    profile_every: int
+    written_total: int
+
+
+class NodeOutcome(TypedDict):
+    """How a node process ended: its exit code, its summary (None if it wrote none) and its log's tail."""
+
+    name: str
+    exit_code: int | None
+    summary: dict[str, Any] | None
+    log_tail: str
+
+
+def status_key(field: str, topic: str) -> str:
+    """Status key of one entry of a per-topic count, e.g. ``received/pbetc/profile``."""
+    return f"{field}{topic}"
+
+
+def status_values(summary: Mapping[str, Any]) -> dict[str, float | int | str]:
+    """The scalar values of a summary as /diagnostics key-values: numbers as they are, booleans as 0/1,
+    undefined values left out, per-topic counts flattened with :func:`status_key`; lists are not sent."""
+    out: dict[str, float | int | str] = {}
+    for key, value in summary.items():
+        if isinstance(value, bool):
+            out[key] = int(value)
+        elif isinstance(value, float) and not math.isfinite(value):
+            continue  # undefined (e.g. a dwell time before the second event)
+        elif isinstance(value, (int, float, str)):
+            out[key] = value
+        elif isinstance(value, Mapping):
+            out.update({status_key(key, str(k)): v for k, v in value.items() if isinstance(v, (int, float))})
+    return out
+
+
+def read_summary(path: Path) -> dict[str, Any] | None:
+    """A summary file, or None if the node wrote none (it crashed or was killed) or it is unreadable."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
