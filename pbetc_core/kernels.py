@@ -208,8 +208,14 @@ def kernels_for(plant: Plant, method: str = "auto") -> Kernels:
     if method not in KERNEL_METHODS:
         raise ParameterError(f"unknown kernel method {method!r}; choose one of {', '.join(KERNEL_METHODS)}")
     if method == "closed-form" or (method == "auto" and plant.lam_is_constant):
-        return closed_form_kernels(plant)
-    return numerical_kernels(plant)
+        kernels = closed_form_kernels(plant)
+    else:
+        kernels = numerical_kernels(plant)
+    finite = all(bool(np.all(np.isfinite(getattr(kernels, f)))) for f in ("K", "L", "k", "dk", "d2k"))
+    if not finite:
+        raise ParameterError(f"kernels: K, L or k is not finite on the grid (lambda_max/eps = "
+                             f"{plant.lam_max / plant.eps:.3g} is too large for float64); reduce lambda or raise eps")
+    return kernels
 
 
 def inversion_residual(plant: Plant, K: np.ndarray, L: np.ndarray) -> float:

@@ -68,6 +68,11 @@ class Scenario:
                 got=u0.shape)
         if d.plant.theta2:
             u0[0] = 0.0  # Dirichlet u(0, t) = 0 (ctpe2)
+        with np.errstate(over="ignore", invalid="ignore"):
+            w0 = u0 - d.plant.grid.volterra(d.kernels.K) @ u0  # (ctbtd)
+            V0 = 0.5 * d.B * float(d.plant.grid.norm2(w0)) + d.m0  # (asf)
+        require(math.isfinite(V0), "u0: V(0) = B/2 ||w(0)||^2 + m0 must be finite (asf); the profile is too large "
+                "for float64", max_abs_u0=float(np.max(np.abs(u0))))
         u0.setflags(write=False)
         object.__setattr__(self, "u0", u0)
         d.check(self.allow_violations)

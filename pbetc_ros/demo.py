@@ -66,6 +66,7 @@ class DemoSummary(TypedDict):
     monitor_crosscheck_compared: int | None
     actuation_delay_p50_s: float | None
     actuation_delay_p99_s: float | None
+    messages: dict[str, int | None]  # sent per topic
     bytes: dict[str, int | None]
     exit_codes: dict[str, int | None]
     crashed: dict[str, CrashReport]
@@ -134,11 +135,15 @@ class StatusWatcher:
 def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, horizon: float,
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
               progress: Callable[[float], None] | None = None, extra: dict[str, Any] | None = None,
-              record: bool = False, compression: str = "zstd", profile_every: int = 1) -> dict[str, Any]:
+              record: bool = False, compression: str = "zstd", profile_every: int = 1,
+              after_start: Callable[[Graph], None] | None = None) -> dict[str, Any]:
     """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
     ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
 
     ``record``: a recorder node writes every topic to ``out/bag`` (started first, stopped last).
+    ``after_start(graph)`` runs once the plant's clock has started (fault studies use it). Only the
+    plant's death aborts the run; a trigger, monitor or recorder that dies is left out of the waits
+    and reported as crashed by :func:`summarize`.
     """
     params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
                               "loop.real_time_factor": float(real_time_factor)}
@@ -164,6 +169,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         nodes = (monitor, trigger, plant) + ((recorder,) if recorder else ())
         watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 0, 60.0,
                      "the plant to start (discovery of trigger and monitor)", nodes)
+        if after_start is not None:
+            after_start(graph)
         t0 = time.monotonic()
         wall = horizon / real_time_factor
 
@@ -173,21 +180,23 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
                 progress(min(1.0, float(v.get("sim_time", 0.0)) / horizon))
             return bool(v.get("finished"))
 
-        watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", nodes)
+        watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", (plant,))
         sent = int(watcher.values("pbetc/plant")["profile_messages_sent"])
 
         def caught_up() -> bool:
             tv, mv = watcher.values("pbetc/trigger"), watcher.values("pbetc/monitor")
             seen = tv.get("samples", 0) + tv.get("lost_samples", 0) + tv.get("rejected", 0)
-            done = bool(seen >= sent and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0))
-            if recorder is not None:
+            done = not trigger.alive() or seen >= sent
+            if monitor.alive():
+                done = done and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
+            if recorder is not None and recorder.alive():
                 rv = watcher.values("pbetc/recorder")
                 done = done and rv.get(status_key("received", ms.PROFILE.name), 0) >= sent and \
                     rv.get(status_key("received", ms.BOUNDARY_INPUT.name), 0) >= tv.get("boundary_input_sent", 0)
             return done
 
         try:
-            watcher.wait(caught_up, 30.0, "the trigger and monitor to process every sample", nodes)
+            watcher.wait(caught_up, 30.0, "the trigger and monitor to process every sample", (plant,))
         except TimeoutError as exc:
             print(f"pbetc demo: warning: {exc}", file=sys.stderr)
         wall_s = time.monotonic() - t0
@@ -246,6 +255,8 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
         "monitor_crosscheck_compared": get(m, "crosscheck_compared"),
         "actuation_delay_p50_s": get(p, "actuation_delay_p50_s"),
         "actuation_delay_p99_s": get(p, "actuation_delay_p99_s"),
+        "messages": {ms.PROFILE.name: sent_profiles, ms.BOUNDARY_INPUT.name: inputs,
+                     ms.CLOCK.name: get(p, "clock_messages_sent")},
         "bytes": {
             ms.PROFILE.name: sent_profiles * sizes["profile"] if sizes and sent_profiles is not None else None,
             ms.BOUNDARY_INPUT.name: inputs * sizes["boundary_input"] if sizes and inputs is not None else None,

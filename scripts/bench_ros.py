@@ -37,9 +37,8 @@ def measure(name: str, spec: dict, out: Path) -> list[dict]:
         row = {"config": name, "real_time_factor": rtf, "lost_samples": s["lost_samples"],
                "delay_p50_ms": 1e3 * (s["actuation_delay_p50_s"] or 0), "delay_p99_ms": 1e3 * (s["actuation_delay_p99_s"] or 0),
                "cpu_share": cpu, "wall_s": round(wall, 2),
-               "msgs_per_s": {"/pbetc/profile": round(s["profile_messages"] / wall, 1),
-                              "/clock": round(s["profile_messages"] / wall, 1),
-                              "/pbetc/boundary_input": round(s["boundary_input_sent"] / wall, 3)},
+               "msgs_per_s": {topic: round(n / wall, 3) if n is not None else None
+                              for topic, n in s["messages"].items()},
                "updates": s["updates"], "exit_codes": s["exit_codes"]}
         rows.append(row)
         print(f"{name} rtf={rtf:>3}: lost={row['lost_samples']:5d} delay p50={row['delay_p50_ms']:.2f} ms "

@@ -65,7 +65,11 @@ def test_omitted_b_and_eta_are_designed_and_reported(tmp_path, capsys):
     cfg = write_config(tmp_path, drop=("trigger.B", "trigger.eta"))
     assert main(["design", "--config", cfg]) == 0
     out = capsys.readouterr().out
-    assert "B" in out and "(chosen automatically)" in out
+    import re
+
+    for name in ("B", "eta"):
+        assert re.search(rf"^  {name} +[0-9.e+-]+  \(chosen automatically\)$", out, re.M), out
+    assert not re.search(r"^  kappa .*chosen automatically", out, re.M)  # kappa was given (5.0)
 
 
 @pytest.mark.parametrize("plant, trigger, args, needle", [
@@ -136,3 +140,29 @@ def test_entry_point_reports_errors_without_traceback(tmp_path):
 def test_petc_sensor_period_must_divide_h(capsys):
     assert main(["simulate", "--strategy", "p-petc", "--horizon", "1", "--sensor-period", "0.003"]) == 2
     assert "must divide h" in capsys.readouterr().err
+
+
+def test_cli_prints_every_warning_not_only_design_ones(tmp_path, capsys):
+    """numpy overflow while computing the kernels is shown, and the error names the cause."""
+    cfg = write_config(tmp_path, plant={"eps": 0.001, "lambda": "1000", "q": 1.0e6})
+    assert main(["design", "--config", cfg]) == 2
+    err = capsys.readouterr().err
+    assert "pbetc: warning: RuntimeWarning: overflow" in err, err
+    assert "kernels: K, L or k is not finite" in err and "Traceback" not in err
+
+
+def test_huge_initial_profile_is_refused_by_name(tmp_path, capsys):
+    cfg = write_config(tmp_path, plant={"u0": 1.0e154})
+    assert main(["simulate", "--config", cfg, "--horizon", "1"]) == 2
+    assert "V(0) = B/2 ||w(0)||^2 + m0 must be finite" in capsys.readouterr().err
+
+
+def test_json_outputs_are_strict(tmp_path):
+    """A run with one update has no dwell time: the JSON says null, never NaN."""
+    out = tmp_path / "s.json"
+    cfg = write_config(tmp_path, plant={"u0": 0.0}, trigger={"strategy": "p-stc", "c": 0.01})
+    assert main(["simulate", "--config", cfg, "--horizon", "1", "--json", str(out)]) == 0
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    s = json.loads(text)
+    assert s["updates"] == 1 and s["avg_dwell_s"] is None and s["min_dwell_s"] is None

@@ -77,3 +77,12 @@ def test_printed_inverse_kernel_equation_does_not_invert_for_varying_lambda():
     good = inversion_residual(plant, kern.K, kern.L)
     bad = inversion_residual(plant, kern.K, np.tril(printed))
     assert bad > 100 * good
+
+
+def test_unknown_kernel_method_is_an_error_not_a_silent_fallback():
+    from pbetc_core import ParameterError, kernels_for
+
+    plant = Plant.from_spec(0.1, "0.25", 2.0, 1, 0, 201)
+    with pytest.raises(ParameterError, match="unknown kernel method 'bessel'"):
+        kernels_for(plant, "bessel")
+    assert kernels_for(plant, "numerical").method == "numerical"

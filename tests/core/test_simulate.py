@@ -134,3 +134,41 @@ def test_tracker_block_and_sample_by_sample_agree_with_the_trigger():
     np.testing.assert_allclose(W_one, W_trigger, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(W_block, W_trigger, rtol=1e-9, atol=1e-9)
     assert one.event_times == block.event_times == [t for t, _ in trig.events]
+
+
+def test_self_triggered_with_nothing_to_control_schedules_no_further_event():
+    """u0 = 0 gives H = 0 in (aasder): the STC interval is infinite; one update at t = 0, no OverflowError."""
+    from tests.helpers import paper_config
+
+    scenario = paper_config("p-stc", 0.01).override(**{"plant.u0": 0.0}).scenario()
+    for engine in ("modal", "plain"):
+        res = simulate(scenario, horizon=2.0, engine=engine)
+        assert res.updates == 1 and res.invariant_violation_counts == {}
+
+
+def test_scenario_refuses_what_was_never_checked():
+    """A Scenario whose strategy or c differs from the design's checked ones cannot be built."""
+    from pbetc_core import ParameterError, Scenario
+    from tests.helpers import paper_config
+
+    cfg = paper_config("p-cetc", 1.0)
+    design = cfg.design()
+    u0 = cfg.initial_profile()
+    with pytest.raises(ParameterError, match="computed for the strategy"):
+        Scenario(design, u0, Strategy.parse("p-petc"), 1.0, 0.001, 0.001)
+    with pytest.raises(ParameterError, match="computed for this c"):
+        Scenario(design, u0, Strategy.parse("p-cetc"), 2.0, 0.001, 0.001)
+    with pytest.raises(ParameterError, match="multiple of plant.dt"):
+        Scenario(design, u0, Strategy.parse("p-cetc"), 1.0, 0.001, 0.0015)
+    ok = Scenario(design, u0, Strategy.parse("p-cetc", robust=True), 1.0, 0.001, 0.002)
+    assert ok.stride == 2 and ok.samples_within(1.0) == 500
+
+
+def test_dirichlet_clamp_and_petc_sensor_period_rule_live_in_the_scenario():
+    from pbetc_core import ParameterError
+    from tests.helpers import VARYING_H, varying_scenario
+
+    s = varying_scenario("p-cetc", 1.0)
+    assert s.u0[0] == 0.0 and not s.u0.flags.writeable
+    with pytest.raises(ParameterError, match="must divide h"):
+        varying_scenario("p-petc", 1.0, sensor_period=3 * VARYING_H / 4)

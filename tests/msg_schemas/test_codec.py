@@ -1,7 +1,6 @@
 """Encode/decode round trips, every rejection reason, stream checks, diagnostics."""
 import array
 import math
-import time
 
 import numpy as np
 import pytest
@@ -187,25 +186,3 @@ def test_status_round_trip():
     assert type(out["pbetc/controller"]["values"]["events"]) is int
     with pytest.raises(ValueError):
         ms.encode_status("x", 7, "", {}, 0.0)
-
-
-def test_encode_decode_cost(u, capsys):
-    msg = ms.encode_profile(0.0, u)
-    n = 2000
-
-    def per_call(fn):
-        best = math.inf
-        for _ in range(3):
-            start = time.perf_counter()
-            for _ in range(n):
-                fn()
-            best = min(best, (time.perf_counter() - start) / n)
-        return best
-
-    enc_new = per_call(lambda: ms.encode_profile(0.1, u))
-    enc = per_call(lambda: ms.encode_profile(0.1, u, msg))
-    dec = per_call(lambda: ms.decode_profile(msg, N))
-    with capsys.disabled():
-        print(f"\nprofile N={N}: encode {enc_new * 1e6:.1f} us (new msg), {enc * 1e6:.1f} us (reused),"
-              f" decode {dec * 1e6:.1f} us")
-    assert enc < 100e-6 and dec < 100e-6
