@@ -38,3 +38,29 @@ def test_demo_refuses_bad_arguments_before_starting_anything(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "o")]) == 2
     assert "already holds a bag" in capsys.readouterr().err
     assert not list((tmp_path / "o").glob("*.log"))  # no node was started
+
+
+def test_a_node_that_dies_is_reported_as_crashed_not_as_zeros(tmp_path, domain_id):
+    """SIGKILL of the monitor mid-run: the loop finishes, the summary names the crash, its exit code
+    and log, and the monitor's figures are n/a (null), never zeros."""
+    import io
+    import signal
+
+    from pbetc_ros import PAPER_EXAMPLE_YAML
+    from pbetc_ros.demo import print_summary, run_graph, summarize
+
+    def kill_monitor(graph):
+        graph.nodes["monitor"].proc.send_signal(signal.SIGKILL)
+        graph.nodes["monitor"].proc.wait(10)
+
+    run = run_graph(tmp_path, str(PAPER_EXAMPLE_YAML), strategy="p-petc", c=1.0, horizon=20.0, real_time_factor=10.0,
+                    sensor_period=0.01, domain_id=domain_id, after_start=kill_monitor)
+    summary = summarize(run, 20.0)
+    assert set(summary["crashed"]) == {"monitor"} and summary["crashed"]["monitor"]["exit_code"] == -signal.SIGKILL
+    assert summary["monitor_updates"] is None and summary["monitor_crosscheck_compared"] is None
+    assert summary["barrier_respected"] is None  # nobody checked it
+    assert summary["updates"] == run["trigger"]["updates"] >= 1 and summary["lost_samples"] == 0
+    text = io.StringIO()
+    print_summary(summary, text)
+    assert "CRASHED: monitor (exit code -9)" in text.getvalue()
+    json.dumps(summary, allow_nan=False)

@@ -100,3 +100,42 @@ def _signal_each(nodes, sig):
         with pytest.raises(ProcessLookupError):
             os.killpg(node.proc.pid, 0)  # no process left in the node's group
         node.stop()
+
+
+def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_id):
+    """A profile that grows while the input is held makes V exceed the barrier; with trigger.robust the
+    monitor used to report barrier_respected = true without checking."""
+    from pbetc_core import load_config
+
+    cfg = load_config(PAPER_EXAMPLE_YAML)
+    x = np.linspace(0, 1, 201)
+    u0 = 10 * x**2 * (x - 1) ** 2
+    U0 = float(cfg.design().kernels.k @ (u0 * np.r_[0.5, np.ones(199), 0.5] / 200))  # any U: the monitor recomputes
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2, "trigger.robust": True})
+    monitor = graph.start("monitor")
+    watcher = StatusWatcher(domain_id)
+    try:
+        node = watcher.node
+        prof = node.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+        inp = node.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
+                                    ms.BOUNDARY_INPUT.qos_profile())
+        diag = node.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, ms.DIAGNOSTICS.qos_profile())
+        _wait_status(watcher, "pbetc/monitor", lambda v: v.get("profile_publishers", 0) >= 1
+                     and prof.get_subscription_count() >= 1 and inp.get_subscription_count() >= 1
+                     and diag.get_subscription_count() >= 1, 30, "the monitor matched on every topic", [monitor])
+        n = 50
+        inp.publish(ms.encode_boundary_input(0.0, U0, 0))
+        for i in range(n):
+            prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above e^{-b*t} V0
+        status = ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {"t": (n - 1) * 0.001, "updates": 1,
+                                                                         "V": 1.0, "W": 0.0}, (n - 1) * 0.001)
+        diag.publish(status)
+        _wait_status(watcher, "pbetc/monitor", lambda v: v.get("processed", 0) >= n, 30,
+                     "the monitor to process every sample", [monitor])
+    finally:
+        watcher.close()
+        code = monitor.stop()
+    assert code == 0
+    s = monitor.summary()
+    assert s["barrier_violations"] > 0 and s["barrier_respected"] is False, s
+    assert "exceeds the barrier" in monitor.output()

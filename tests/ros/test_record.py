@@ -3,6 +3,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -178,3 +179,40 @@ def test_bag_times_are_receive_and_source_timestamps(recorded):
     assert np.all(np.diff(pub) >= 0)  # the plant publishes in order
     span = (pub[-1] - pub[0]) / 1e9
     assert span == pytest.approx(HORIZON / RTF, rel=0.1)  # paced at the real-time factor
+
+
+def test_ctrl_c_during_replay_says_the_replay_is_partial(recorded, domain_id):
+    """SIGINT mid-replay: exit code 130 and a line saying how much was published, not a silent 0."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    import msg_schemas as ms
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "replay", recorded["bag"], "--rate", "0.5",
+                             "--topics", "/pbetc/profile"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node("replay_listener", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    got = []
+    node.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, got.append, ms.PROFILE.qos_profile())
+    try:
+        deadline = time.monotonic() + 60
+        while len(got) < 100:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no replayed profile arrived within 60 s"
+            executor.spin_once(timeout_sec=0.1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+    assert proc.returncode == 130, out + err
+    assert "interrupted: partial replay" in out and "Traceback" not in err, out + err
