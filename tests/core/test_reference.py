@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from pbetc_core import make_trigger, simulate
+from pbetc_core import Scenario, Strategy, make_trigger, simulate
 from pbetc_core.design import TriggerDesign
 from pbetc_core.kernels import _goursat, bessel_kernel
 from pbetc_core.lyapunov import ProfileFunctionals
@@ -113,7 +113,8 @@ def _restep(design, dt, u0, events, inputs, n):
 
 def simulated_run(design, u0, strategy, c, horizon, dt) -> Run:
     """``simulate`` (plain engine, a trace row at every sample), profiles re-stepped from its inputs."""
-    res = simulate(design, u0, strategy=strategy, c=c, horizon=horizon, dt=dt, engine="plain", trace_dt=dt)
+    scenario = Scenario(design, u0, Strategy.parse(strategy), c, dt, dt)
+    res = simulate(scenario, horizon=horizon, engine="plain", trace_dt=dt)
     n = int(round(horizon / dt))
     t = np.arange(n + 1) * dt
     tr = res.traces
