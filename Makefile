@@ -1,6 +1,6 @@
 # Two entry points for a fresh machine; both bootstrap .venv themselves.
 #   make run    the main job (the ROS 2 demo on the paper example)
-#   make test   the test suite (what CI runs)
+#   make test   lint (ruff), types (mypy on pbetc_core, msg_schemas) and the test suite (what CI runs)
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -18,6 +18,8 @@ run: $(STAMP)
 	$(VENV)/bin/pbetc demo --out demo-out --compare-regular
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(PY) -m pytest tests
 
 table: $(STAMP)

@@ -72,7 +72,7 @@ class Topic:
         """The QoS as an `rclpy.qos.QoSProfile` (imports rclpy)."""
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        return QoSProfile(
+        return QoSProfile(  # type: ignore[no-untyped-call]
             history=HistoryPolicy[self.qos.history.upper()],
             depth=self.qos.depth,
             reliability=ReliabilityPolicy[self.qos.reliability.upper()],

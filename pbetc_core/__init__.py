@@ -7,8 +7,7 @@ from .model import Grid, Plant, PlantModel
 from .scenario import Scenario
 from .simulate import SimulationResult, simulate
 from .strategy import STRATEGIES, Family, Strategy
-from .triggers import (EventTrigger, PerformanceBarrierCETC, PerformanceBarrierPETC, PerformanceBarrierSTC,
-                       make_trigger)
+from .triggers import EventTrigger, PerformanceBarrierCETC, PerformanceBarrierPETC, PerformanceBarrierSTC, make_trigger
 from .validation import ParameterError
 
 __all__ = [

@@ -15,7 +15,7 @@ import sys
 import warnings
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .config import Config, load_config
 from .design import DesignWarning
@@ -167,7 +167,14 @@ def add_config_arguments(p: argparse.ArgumentParser, strategy: bool = True, allo
         p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight c >= 0 (overrides trigger.c)")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+if TYPE_CHECKING:
+    SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
+else:
+    SubParsers = argparse._SubParsersAction
+"""What ``add_subparsers()`` returns: command providers add their parsers to it."""
+
+
+def register(sub: SubParsers) -> None:
     """The core's commands: design, simulate, table, figures."""
     p = sub.add_parser("design", help="derived event-trigger parameters and their conditions")
     add_config_arguments(p)
@@ -200,7 +207,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_figures)
 
 
-def _register_plugins(sub: argparse._SubParsersAction) -> list[str]:
+def _register_plugins(sub: SubParsers) -> list[str]:
     """Commands of the installed packages in :data:`COMMAND_GROUP`; returns notes on those that failed to load."""
     notes = []
     for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):

@@ -121,7 +121,7 @@ class TriggerDesign:
         keys = ["alpha1", "alpha2", "beta1", "beta2", "rho1", "a", "tau", "rho", "b", "b_star",
                 "eta", "B", "kappa", "gamma", "sigma", "L_tilde", "K_tilde", "M", "m0", "h",
                 "k_norm", "H_coefficient", "B_min", "L1_norm2"]
-        out = {k: float(getattr(self, k)) for k in keys}
+        out: dict[str, Any] = {k: float(getattr(self, k)) for k in keys}
         out["wp"] = float(self.wp)
         out["two_b_over_B"] = 2 * self.b / self.B
         out["kernels"] = self.kernels.method
@@ -141,7 +141,8 @@ def require_assumption1(plant: Plant) -> float:
 
 
 def _positive(name: str, value: float | None) -> float:
-    require(value is not None and np.isfinite(value) and value > 0, f"trigger: {name} > 0", **{name: value})
+    require(value is not None and bool(np.isfinite(value)) and value > 0, f"trigger: {name} > 0", **{name: value})
+    assert value is not None
     return float(value)
 
 
@@ -169,7 +170,8 @@ def design_triggers(
     """
     strategy = strategy if isinstance(strategy, Strategy) else Strategy.parse(strategy)
     a1 = require_assumption1(plant)
-    require(sigma is not None and np.isfinite(sigma) and 0 < sigma < 1, "trigger: sigma in (0, 1) (mdt), (betas)", sigma=sigma)
+    require(sigma is not None and bool(np.isfinite(sigma)) and 0 < sigma < 1, "trigger: sigma in (0, 1) (mdt), (betas)",
+            sigma=sigma)
     gamma = _positive("gamma", gamma)
     m0 = _positive("m0", m0)
     require(c is not None and bool(np.isfinite(c)) and c >= 0, "trigger: c >= 0 (mgw); c = 0 is the regular trigger",
@@ -229,7 +231,8 @@ def design_triggers(
     add("assumption1", "q > lambda_max/(2 eps) + theta1/2", a1, plant.lam_max / (2 * eps) + plant.theta1 / 2)
     add("Bs", "B (eps min{wp - theta1/2, 1/2} - eps/(2 kappa)) - 2 beta1 L~^2 - 2 beta2 - 4 beta2 int L^2(1,y) > 0",
         bs_margin, offset)
-    add("b_positive", "b = eps B/4 - beta1 L~^2 - 2 beta2 int L^2(1,y) > 0 (aaaae)", b, beta1 * L_tilde**2 + 2 * beta2 * L1)
+    add("b_positive", "b = eps B/4 - beta1 L~^2 - 2 beta2 int L^2(1,y) > 0 (aaaae)", b,
+        beta1 * L_tilde**2 + 2 * beta2 * L1)
     c = strategy.effective_c(c)
     if strategy.family in (Family.PETC, Family.STC) and c > 0:
         add("qptya", "eta <= 2b/B for P-PETC and P-STC", 2 * b / B - eta, 2 * b / B, strict=False)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import ast
 import operator
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -21,7 +21,7 @@ class ExpressionError(ParameterError):
     """An expression is not in the allowed language."""
 
 
-_FUNCTIONS: dict[str, Callable] = {
+_FUNCTIONS: dict[str, Callable[..., np.ndarray]] = {
     name: getattr(np, name)
     for name in (
         "sin", "cos", "tan", "exp", "log", "sqrt", "sinh", "cosh", "tanh",
@@ -29,11 +29,11 @@ _FUNCTIONS: dict[str, Callable] = {
     )
 }
 _CONSTANTS = {"pi": np.pi, "e": np.e}
-_BINARY = {
+_BINARY: dict[type[ast.operator], Callable[[Any, Any], Any]] = {
     ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
     ast.Div: operator.truediv, ast.Pow: operator.pow,
 }
-_UNARY = {ast.UAdd: operator.pos, ast.USub: operator.neg}
+_UNARY: dict[type[ast.unaryop], Callable[[Any], Any]] = {ast.UAdd: operator.pos, ast.USub: operator.neg}
 
 
 def compile_expression(text: str, variable: str = "x") -> Callable[[np.ndarray], np.ndarray]:
@@ -82,20 +82,21 @@ def compile_expression(text: str, variable: str = "x") -> Callable[[np.ndarray],
 
     check(tree)
 
-    def evaluate(node: ast.AST, x: np.ndarray):
+    def evaluate(node: ast.AST, x: np.ndarray) -> Any:
         if isinstance(node, ast.Expression):
             return evaluate(node.body, x)
         if isinstance(node, ast.Constant):
-            return float(node.value)
+            return float(node.value)  # type: ignore[arg-type]  # numeric, checked above
         if isinstance(node, ast.Name):
             return x if node.id == variable else _CONSTANTS[node.id]
         if isinstance(node, ast.BinOp):
             return _BINARY[type(node.op)](evaluate(node.left, x), evaluate(node.right, x))
         if isinstance(node, ast.UnaryOp):
             return _UNARY[type(node.op)](evaluate(node.operand, x))
+        assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)  # checked above
         return _FUNCTIONS[node.func.id](*(evaluate(a, x) for a in node.args))
 
-    def function(x):
+    def function(x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         with np.errstate(all="raise"):
             try:
@@ -108,10 +109,10 @@ def compile_expression(text: str, variable: str = "x") -> Callable[[np.ndarray],
     return function
 
 
-compile_expression.__doc__ = compile_expression.__doc__ % ", ".join(sorted(_FUNCTIONS))
+compile_expression.__doc__ = (compile_expression.__doc__ or "") % ", ".join(sorted(_FUNCTIONS))
 
 
-def profile_on_grid(spec, x: np.ndarray, name: str) -> np.ndarray:
+def profile_on_grid(spec: float | str | list[float], x: np.ndarray, name: str) -> np.ndarray:
     """Evaluate a profile given as a number, an expression or grid samples."""
     if isinstance(spec, bool):
         raise ExpressionError(f"{name} must be a number, an expression in x or a list of samples")

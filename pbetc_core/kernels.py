@@ -16,6 +16,7 @@ second-order diamond scheme.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,7 +77,8 @@ class Kernels:
         return float(self.dk[-1])
 
 
-def bessel_kernel(lb: float, theta1: int, X, Y, inverse: bool = False) -> np.ndarray:
+def bessel_kernel(lb: float, theta1: int, X: np.ndarray | float, Y: np.ndarray | float,
+                  inverse: bool = False) -> np.ndarray:
     """Closed-form K (or L if ``inverse``) at points (X, Y), 0 <= Y <= X, for lambda/eps = lb.
 
     K = -lb p I1(z)/z, L = -lb p J1(z)/z, z = sqrt(lb (x^2 - y^2)), p = x (theta1 = 1) or y.
@@ -101,7 +103,7 @@ def closed_form_kernels(plant: Plant) -> Kernels:
     return Kernels(x, K, L, k, dk, d2k, "closed-form")
 
 
-def _gain_closed_form(plant: Plant, lb: float, y: np.ndarray):
+def _gain_closed_form(plant: Plant, lb: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ase1) k(y) = wp K(1,y) + K_x(1,y) and its y-derivatives, analytically.
 
     Neumann: K(1,y) = -lb F(s), K_x(1,y) = -lb (F + 2 lb F'); Dirichlet: y times
@@ -127,7 +129,8 @@ def _gain_closed_form(plant: Plant, lb: float, y: np.ndarray):
     return k, dk, d2k
 
 
-def _goursat(plant: Plant, coefficient, refine: int) -> tuple[np.ndarray, np.ndarray]:
+def _goursat(plant: Plant, coefficient: Callable[[float, np.ndarray], np.ndarray],
+             refine: int) -> tuple[np.ndarray, np.ndarray]:
     """Solve G_xx - G_yy = coefficient(x, y) G on 0 <= y <= x <= 1 (after reflection).
 
     Characteristic lattice xi = x + y, zeta = x - y with step h = dx/refine; level
@@ -152,7 +155,6 @@ def _goursat(plant: Plant, coefficient, refine: int) -> tuple[np.ndarray, np.nda
     levels.append(G_prev)
     for s in range(1, 2 * m + 3):
         # level s has s+1 points, a = 0..s, y = (2a - s) h/2 from -x to x
-        x_s = s * h / 2
         G = np.empty(s + 1)
         G[-1] = half_diag[s] if s <= 2 * m else half_diag[-1] + (half_diag[-1] - half_diag[-2]) * (s - 2 * m)
         G[0] = sign * G[-1]
@@ -167,7 +169,6 @@ def _goursat(plant: Plant, coefficient, refine: int) -> tuple[np.ndarray, np.nda
     # grid point (x_i, y_j): level s = 2 i r, a = s/2 + j r
     r = refine
     Kg = np.zeros((n, n))
-    Kx = np.zeros((n, n))
     for i in range(n):
         s = 2 * i * r
         a = s // 2 + np.arange(i + 1) * r
@@ -187,7 +188,10 @@ def _goursat(plant: Plant, coefficient, refine: int) -> tuple[np.ndarray, np.nda
 def numerical_kernels(plant: Plant, refine: int = 2) -> Kernels:
     """Kernels for any lambda(x) >= 0 by the Goursat solver (second order in dx/refine)."""
     x = plant.grid.x
-    lam = lambda xx: np.interp(xx, x, plant.lam)
+
+    def lam(xx: np.ndarray) -> np.ndarray:
+        return np.interp(xx, x, plant.lam)
+
     K, Kx1 = _goursat(plant, lambda xc, yc: lam(yc) / plant.eps, refine)
     L, _ = _goursat(plant, lambda xc, yc: -lam(np.full_like(yc, xc)) / plant.eps, refine)
     k = plant.wp * K[-1] + Kx1

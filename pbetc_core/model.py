@@ -93,7 +93,7 @@ class Plant:
                 "plant: theta1, theta2 in {0, 1} with theta1*theta2 = 0 and theta1 + theta2 = 1 (ctpe2)",
                 theta1=theta1, theta2=theta2)
         values = profile_on_grid(lam, grid.x, "plant.lambda")
-        require(np.all(values >= 0), "plant: lambda(x) >= 0 on [0, 1] (lambda in C^2([0,1]; R+))",
+        require(bool(np.all(values >= 0)), "plant: lambda(x) >= 0 on [0, 1] (lambda in C^2([0,1]; R+))",
                 min_lambda=float(values.min()))
         return cls(float(eps), float(q), int(theta1), int(theta2), grid, values)
 
@@ -108,7 +108,7 @@ class Plant:
     @property
     def wp(self) -> float:
         """(rt): wp = q - (1/2eps) int_0^1 lambda."""
-        return self.q - self.grid.integrate(self.lam) / (2 * self.eps)
+        return float(self.q - self.grid.integrate(self.lam) / (2 * self.eps))
 
     def assumption1_margin(self) -> float:
         """Assumption 1: q - lambda_max/(2 eps) - theta1/2 (must be > 0)."""

@@ -24,6 +24,13 @@ def run_cell(config: Config, family: Family | str, c: float, *, horizon: float, 
     return simulate(scenario, horizon=horizon, engine=engine, progress=progress)
 
 
+def _labelled(progress: Callable[[str, float], None] | None, label: str) -> Callable[[float], None] | None:
+    """A per-run progress callback that reports under ``label``."""
+    if progress is None:
+        return None
+    return lambda fraction: progress(label, fraction)
+
+
 def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] = ("cetc", "petc", "stc"),
            cs: tuple[float, ...] = TABLE1_C, engine: str = "modal", allow_violations: bool = False,
            progress: Callable[[str, float], None] | None = None) -> list[dict[str, Any]]:
@@ -31,9 +38,8 @@ def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] 
     rows = []
     for family in families:
         for c in cs:
-            label = f"{family} c={c:g}"
             res = run_cell(config, family, c, horizon=horizon, engine=engine, allow_violations=allow_violations,
-                           progress=(lambda f, label=label: progress(label, f)) if progress else None)
+                           progress=_labelled(progress, f"{family} c={c:g}"))
             paper = dict(zip(TABLE1_C, TABLE1_PAPER_AVG_DWELL_S[family])).get(c)
             rows.append({
                 "strategy": family, "c": c, "updates": res.updates, "avg_dwell_s": res.avg_dwell_s,
@@ -48,12 +54,15 @@ def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """Plain-text Table 1 with the paper's values and the deviation."""
-    lines = [f"{'strategy':8s} {'c':>7s} {'updates':>8s} {'avg dwell [s]':>14s} {'paper [s]':>10s} {'deviation':>10s}  invariants"]
+    lines = [f"{'strategy':8s} {'c':>7s} {'updates':>8s} {'avg dwell [s]':>14s} {'paper [s]':>10s} "
+             f"{'deviation':>10s}  invariants"]
     for r in rows:
         paper = f"{r['paper_avg_dwell_s']:.4f}" if r["paper_avg_dwell_s"] else "-"
         dev = f"{r['relative_deviation']:+.2%}" if r["relative_deviation"] is not None else "-"
-        inv = "ok" if not r["invariant_violations"] else ", ".join(f"{k}:{v}" for k, v in r["invariant_violations"].items())
-        lines.append(f"{r['strategy'].upper():8s} {r['c']:7g} {r['updates']:8d} {r['avg_dwell_s']:14.4f} {paper:>10s} {dev:>10s}  {inv}")
+        bad = r["invariant_violations"]
+        inv = ", ".join(f"{k}:{v}" for k, v in bad.items()) if bad else "ok"
+        lines.append(f"{r['strategy'].upper():8s} {r['c']:7g} {r['updates']:8d} {r['avg_dwell_s']:14.4f} "
+                     f"{paper:>10s} {dev:>10s}  {inv}")
     return "\n".join(lines)
 
 
@@ -71,9 +80,8 @@ def figures(config: Config, out: Path, *, horizon: float = 500.0, allow_violatio
         c = FIGURE_C[family]
         runs = {}
         for cc in (0.0, c):
-            label = f"{family} c={cc:g}"
             runs[cc] = run_cell(config, family, cc, horizon=horizon, allow_violations=allow_violations,
-                                progress=(lambda f, label=label: progress(label, f)) if progress else None)
+                                progress=_labelled(progress, f"{family} c={cc:g}"))
         fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
         name = family.upper()
         for cc, res in ((0.0, runs[0.0]), (c, runs[c])):

@@ -143,10 +143,11 @@ class _Recorder:
             pick = np.union1d(pick, [event_index_in_block])
         self.seen += k
         if pick.size:
-            r = self.rows
-            r["t"].append(t[pick]); r["norm_u"].append(np.sqrt(s.nu2[pick]))
-            r["V"].append(st.lyapunov(s.nw2[pick], m[pick])); r["W"].append(W[pick]); r["m"].append(m[pick])
-            r["d2"].append(res.d[pick] ** 2); r["gamma"].append(gamma[pick]); r["barrier"].append(scale[pick])
+            picked = {"t": t[pick], "norm_u": np.sqrt(s.nu2[pick]), "V": st.lyapunov(s.nw2[pick], m[pick]),
+                      "W": W[pick], "m": m[pick], "d2": res.d[pick] ** 2, "gamma": gamma[pick],
+                      "barrier": scale[pick]}
+            for key, values in picked.items():
+                self.rows[key].append(values)
 
     def traces(self) -> dict:
         return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.rows.items()}

@@ -8,7 +8,7 @@ class ParameterError(ValueError):
     """A parameter violates a condition of the paper or a sanity rule."""
 
 
-def require(ok: bool, condition: str, **values) -> None:
+def require(ok: bool, condition: str, **values: object) -> None:
     """Raise :class:`ParameterError` naming ``condition`` unless ``ok``."""
     if not ok:
         shown = ", ".join(f"{k}={v!r}" for k, v in values.items())

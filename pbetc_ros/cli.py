@@ -13,9 +13,8 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
-from pbetc_core.cli import add_config_arguments
+from pbetc_core.cli import SubParsers, add_config_arguments
 from pbetc_core.output import strict_json, write_json
-from pbetc_core.strategy import STRATEGIES
 from pbetc_core.validation import ParameterError
 
 __all__ = ["register", "NODES"]
@@ -84,7 +83,7 @@ def cmd_bag_repair(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: SubParsers) -> None:
     """demo, run, analyze, replay, bag."""
     p = sub.add_parser("demo", help="plant, trigger and monitor as ROS 2 processes over DDS (the main job)")
     add_config_arguments(p, allow_violations=False)

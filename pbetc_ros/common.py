@@ -40,14 +40,24 @@ LOOP_DEFAULTS: dict[str, tuple[Any, str]] = {
 }
 _DYNAMIC = {"plant.lambda", "plant.u0", "trigger.B", "trigger.eta", "trigger.kappa"}
 _DESCRIPTIONS = {
-    "plant.eps": "diffusion eps > 0 (ctpe1)", "plant.lambda": "reaction lambda(x) >= 0: number, expression in x or samples",
-    "plant.q": "boundary coefficient q > 0 (ctpe3)", "plant.theta1": "1: Neumann at x=0 (ctpe2)",
-    "plant.theta2": "1: Dirichlet at x=0 (ctpe2)", "plant.u0": "initial profile: expression in x or samples",
-    "plant.nodes": "grid nodes", "plant.dt": "implicit-Euler step [s]",
-    "trigger.strategy": "r-cetc, p-cetc, r-petc, p-petc, r-stc or p-stc", "trigger.c": "performance-barrier weight c (mgw)",
-    "trigger.gamma": "gamma > 0 (gmmt)", "trigger.sigma": "sigma in (0,1) (mdt)", "trigger.kappa": "kappa > 0 (hhjknbv)",
-    "trigger.B": "B > 0 satisfying (Bs); unset: designed", "trigger.eta": "eta > 0, <= 2b/B for P-PETC/P-STC (qptya); unset: designed",
-    "trigger.m0": "m(0) > 0", "trigger.h": "PETC period 0 < h <= tau (hjgfs)", "trigger.robust": "max{0, W} variant (mgwd)",
+    "plant.eps": "diffusion eps > 0 (ctpe1)",
+    "plant.lambda": "reaction lambda(x) >= 0: number, expression in x or samples",
+    "plant.q": "boundary coefficient q > 0 (ctpe3)",
+    "plant.theta1": "1: Neumann at x=0 (ctpe2)",
+    "plant.theta2": "1: Dirichlet at x=0 (ctpe2)",
+    "plant.u0": "initial profile: expression in x or samples",
+    "plant.nodes": "grid nodes",
+    "plant.dt": "implicit-Euler step [s]",
+    "trigger.strategy": "r-cetc, p-cetc, r-petc, p-petc, r-stc or p-stc",
+    "trigger.c": "performance-barrier weight c (mgw)",
+    "trigger.gamma": "gamma > 0 (gmmt)",
+    "trigger.sigma": "sigma in (0,1) (mdt)",
+    "trigger.kappa": "kappa > 0 (hhjknbv)",
+    "trigger.B": "B > 0 satisfying (Bs); unset: designed",
+    "trigger.eta": "eta > 0, <= 2b/B for P-PETC/P-STC (qptya); unset: designed",
+    "trigger.m0": "m(0) > 0",
+    "trigger.h": "PETC period 0 < h <= tau (hjgfs)",
+    "trigger.robust": "max{0, W} variant (mgwd)",
 }
 
 
@@ -64,7 +74,8 @@ def declare_parameters(node: Node) -> tuple[Config, dict[str, Any]]:
         if name in ("trigger.B", "trigger.eta"):
             default = None
         values[name] = declare(node, name, default, _DESCRIPTIONS.get(name, ""), dynamic=name in _DYNAMIC)
-    loop = {name.split(".", 1)[1]: declare(node, name, default, text) for name, (default, text) in LOOP_DEFAULTS.items()}
+    loop = {name.split(".", 1)[1]: declare(node, name, default, text)
+            for name, (default, text) in LOOP_DEFAULTS.items()}
     cfg = Config().override(**{k: v for k, v in values.items() if k not in ("trigger.B", "trigger.eta")})
     cfg.values["trigger.B"] = None if values["trigger.B"] is None else float(values["trigger.B"])
     cfg.values["trigger.eta"] = None if values["trigger.eta"] is None else float(values["trigger.eta"])

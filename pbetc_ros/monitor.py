@@ -31,7 +31,8 @@ from .summaries import MonitorSummary
 class MonitorNode(PbetcNode):
     def __init__(self) -> None:
         super().__init__("monitor")
-        self.trigger_status = "pbetc/" + self.param("loop.trigger_name", "trigger", "node name of the trigger to follow")
+        self.trigger_status = "pbetc/" + self.param("loop.trigger_name", "trigger",
+                                                    "node name of the trigger to follow")
         self.log_period = self.param("loop.log_period", 2.0, "wall seconds between console lines")
         scenario = self.scenario()
         self.design = scenario.design

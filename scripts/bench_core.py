@@ -50,7 +50,8 @@ def main() -> int:
         print(f"  plain {cell[0]} c={cell[1]:g}: {time.perf_counter() - t1:.1f} s", flush=True)
     plain_measured = time.perf_counter() - t0
     plain_s = plain_measured * len(cells) / len(plain_cells)
-    scaled = "" if args.all_plain else f" (measured {plain_measured:.1f} s on {len(plain_cells)} cells, scaled to {len(cells)})"
+    scaled = "" if args.all_plain else \
+        f" (measured {plain_measured:.1f} s on {len(plain_cells)} cells, scaled to {len(cells)})"
     print(f"plain loop: {plain_s:.1f} s for the table{scaled}")
 
     mismatches = 0

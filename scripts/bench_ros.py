@@ -35,7 +35,8 @@ def measure(name: str, spec: dict, out: Path) -> list[dict]:
         wall = max(run["wall_s"], 1e-9)
         cpu = {n: round(run[n].get("cpu_s", float("nan")) / wall, 3) for n in ("plant", "trigger", "monitor")}
         row = {"config": name, "real_time_factor": rtf, "lost_samples": s["lost_samples"],
-               "delay_p50_ms": 1e3 * (s["actuation_delay_p50_s"] or 0), "delay_p99_ms": 1e3 * (s["actuation_delay_p99_s"] or 0),
+               "delay_p50_ms": 1e3 * (s["actuation_delay_p50_s"] or 0),
+               "delay_p99_ms": 1e3 * (s["actuation_delay_p99_s"] or 0),
                "cpu_share": cpu, "wall_s": round(wall, 2),
                "msgs_per_s": {topic: round(n / wall, 3) if n is not None else None
                               for topic, n in s["messages"].items()},

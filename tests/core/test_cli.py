@@ -41,9 +41,8 @@ def test_design_json_has_the_contract_keys(tmp_path, capsys):
 
 
 def test_shipped_config_is_the_built_in_default(tmp_path):
-    from pbetc_ros import PAPER_EXAMPLE_YAML
-
     from pbetc_core import load_config
+    from pbetc_ros import PAPER_EXAMPLE_YAML
     assert load_config(PAPER_EXAMPLE_YAML).values == load_config(None).values
 
 
@@ -133,7 +132,8 @@ def test_entry_point_reports_errors_without_traceback(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Assumption 1" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "--help"], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "--help"], capture_output=True, text=True,
+                          timeout=60)
     assert proc.returncode == 0 and "simulate" in proc.stdout and "table" in proc.stdout
 
 

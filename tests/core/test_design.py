@@ -3,7 +3,6 @@ import pytest
 from pbetc_core import ParameterError, Plant, design_triggers
 from pbetc_core.design import DesignWarning
 from pbetc_core.paper import DERIVED_PAPER
-
 from tests.helpers import paper_design
 
 

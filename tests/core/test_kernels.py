@@ -1,10 +1,16 @@
 import numpy as np
 import pytest
+from scipy.special import iv, jv
 
 from pbetc_core import Plant
-from pbetc_core.kernels import (_goursat, bessel_kernel, bessel_ratio, closed_form_kernels, inversion_residual,
-                                numerical_kernels)
-from scipy.special import iv, jv
+from pbetc_core.kernels import (
+    _goursat,
+    bessel_kernel,
+    bessel_ratio,
+    closed_form_kernels,
+    inversion_residual,
+    numerical_kernels,
+)
 
 
 def test_bessel_ratio_matches_scipy_its_series_and_its_derivatives():
@@ -28,7 +34,10 @@ def test_closed_form_satisfies_kernel_pde_and_boundary_conditions(theta1, invers
     X, Y = np.meshgrid(np.linspace(0.2, 0.95, 16), np.linspace(0.05, 0.9, 16), indexing="ij")
     keep = Y < X - 3 * h
     X, Y = X[keep], Y[keep]
-    f = lambda x, y: bessel_kernel(lb, theta1, x, y, inverse)
+
+    def f(x, y):
+        return bessel_kernel(lb, theta1, x, y, inverse)
+
     lap = (f(X + h, Y) - 2 * f(X, Y) + f(X - h, Y) - f(X, Y + h) + 2 * f(X, Y) - f(X, Y - h)) / h**2
     sign = -1 if inverse else 1  # (ctckeg): L_xx - L_yy = -lambda/eps L
     np.testing.assert_allclose(lap, sign * lb * f(X, Y), atol=1e-5)
@@ -45,8 +54,8 @@ def test_closed_form_satisfies_kernel_pde_and_boundary_conditions(theta1, invers
 def test_numerical_kernels_match_closed_form(theta1):
     plant = Plant.from_spec(0.1, "0.25", 2.0, theta1, 1 - theta1, 201)
     exact, approx = closed_form_kernels(plant), numerical_kernels(plant)
-    errors = {name: float(np.abs(getattr(exact, name) - getattr(approx, name)).max() / np.abs(getattr(exact, name)).max())
-              for name in ("K", "L", "k", "dk", "d2k")}
+    errors = {name: float(np.abs(getattr(exact, name) - getattr(approx, name)).max()
+                          / np.abs(getattr(exact, name)).max()) for name in ("K", "L", "k", "dk", "d2k")}
     print("relative max error numerical vs closed form:", errors)
     assert errors["K"] < 1e-6 and errors["L"] < 1e-6
     assert errors["k"] < 1e-5 and errors["dk"] < 1e-5 and errors["d2k"] < 1e-5

@@ -39,15 +39,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from scipy.differentiate import derivative
+from scipy.integrate import solve_ivp, trapezoid
+from scipy.interpolate import CubicSpline
+
 from pbetc_core import Scenario, Strategy, make_trigger, simulate
 from pbetc_core.design import TriggerDesign
 from pbetc_core.kernels import _goursat, bessel_kernel
 from pbetc_core.lyapunov import ProfileFunctionals
 from pbetc_core.model import PlantModel
-from scipy.differentiate import derivative
-from scipy.integrate import solve_ivp, trapezoid
-from scipy.interpolate import CubicSpline
-
 from tests.helpers import VARYING_DT, paper_design, varying_design, varying_u0
 
 RTOL, ATOL = 1e-12, 1e-14
@@ -217,7 +217,8 @@ def integrate_m(run: Run, F: np.ndarray, abs_ku: np.ndarray, *, rho: float | Non
         tt = (t[a:b, None] + D * s).ravel()
         f0, f1, f2 = spl(tt), spl(tt, 1), spl(tt, 2)
         d = U - f0[:, 0]
-        g0pp = -2 * rho * (f1[:, 0] ** 2 - d * f2[:, 0]) + b1 * f2[:, 2] + 2 * b2 * (f1[:, 1] ** 2 + f0[:, 1] * f2[:, 1])
+        g0pp = (-2 * rho * (f1[:, 0] ** 2 - d * f2[:, 0]) + b1 * f2[:, 2]
+                + 2 * b2 * (f1[:, 1] ** 2 + f0[:, 1] * f2[:, 1]))
         g1pp = bs**2 * V0 * np.exp(-bs * tt) - 0.5 * B * f2[:, 3]
         c_eff = np.where(run.W[a:b] < 0, 0.0, c) if robust else np.full(b - a, c)
         gpp = np.abs(g0pp + np.repeat(c_eff, len(s)) * g1pp).reshape(b - a, len(s)).max(axis=1)
@@ -251,7 +252,8 @@ class DirectQuadrature:
     """Exact integrals of cubic-spline interpolants of grid values (4-point Gauss-Legendre per interval).
 
     ``K_at(i, y)``: K(x_i, y) for 0 <= y < x_i; ``K_nodes``: K on the grid (lower triangle; its row
-    splines give the y-derivatives in the error bound, O(dx^2) from the closed form's); ``k_at(y)`` and ``k_nodes`` -> (k, error bound of k) at y, at the grid.
+    splines give the y-derivatives in the error bound, O(dx^2) from the closed form's); ``k_at(y)`` and
+    ``k_nodes`` -> (k, error bound of k) at y, at the grid.
     Every functional is linear in the nodal values, so each is a matrix built once.
     """
 

@@ -126,7 +126,8 @@ def test_rosbags_and_mcap_ros2_read_it(bag, loop):
 def test_analyze_matches_the_trigger(bag, loop, tmp_path):
     _, profiles, events, V = loop
     res = analyze_bag(bag)
-    assert res["updates"] == len(events) and res["barrier_respected"] is True and res["barrier_note"] is None and res["profile_gaps"] == 0
+    assert res["updates"] == len(events) and res["barrier_respected"] is True
+    assert res["barrier_note"] is None and res["profile_gaps"] == 0
     assert res["event_times"] == pytest.approx([t for t, _ in events], abs=1e-12)
     assert res["sensor_period_s"] == pytest.approx(1e-3) and res["horizon_s"] == pytest.approx(HORIZON)
     assert res["reduction_factor"] == pytest.approx(len(profiles) / len(events))

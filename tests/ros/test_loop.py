@@ -45,5 +45,6 @@ def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, perio
     assert mon["crosscheck_compared"] >= 3
     assert mon["crosscheck_max_rel_V"] < 1e-9 and mon["crosscheck_max_rel_W"] < 1e-9
     delays = (plant["actuation_delay_p50_s"], plant["actuation_delay_max_s"])
-    assert mon["barrier_respected"] and mon["barrier_violations"] == 0, f"barrier violated; actuation delay p50, max = {delays}"
+    assert mon["barrier_respected"] and mon["barrier_violations"] == 0, \
+        f"barrier violated; actuation delay p50, max = {delays}"
     assert plant["actuation_delay_p99_s"] < 0.5

@@ -49,7 +49,10 @@ def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, 
                      and pub.get_subscription_count() >= 1, 30, "profile publisher matched on both sides", [trigger])
         x = np.linspace(0, 1, 201)
         u = 10 * x**2 * (x - 1) ** 2
-        good = lambda t: ms.encode_profile(t, u * np.exp(-t))
+
+        def good(t):
+            return ms.encode_profile(t, u * np.exp(-t))
+
         nan = ms.encode_profile(0.002, u)
         nan.data = np.full(201, np.nan).tobytes()
         short = ms.encode_profile(0.003, u[:150])

@@ -50,8 +50,9 @@ def test_independent_readers_agree_with_pbetc(recorded):
         counts = {c.topic: c.msgcount for c in reader.connections}
         inputs = [reader.deserialize(raw, con.msgtype) for con, _, raw in
                   reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/boundary_input"])]
+        profiles = [c for c in reader.connections if c.topic == "/pbetc/profile"]
         first_profile = next(reader.deserialize(raw, con.msgtype) for con, _, raw in
-                             reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/profile"]))
+                             reader.messages(connections=profiles))
     assert {k: v for k, v in counts.items()} == {k: v["count"] for k, v in ours["topics"].items()}
     assert [m.vector.x for m in inputs] == pytest.approx(recorded["trigger"]["inputs"], rel=0, abs=0)
     assert [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in inputs] == \
@@ -101,14 +102,15 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
         try:
-            watcher.wait(lambda: watcher.values("pbetc/monitor_replay").get("processed", 0) >= sent["/pbetc/profile"], 60,
-                         "the replayed monitor to process every sample", [monitor])
+            watcher.wait(lambda: watcher.values("pbetc/monitor_replay").get("processed", 0) >= sent["/pbetc/profile"],
+                         60, "the replayed monitor to process every sample", [monitor])
         finally:
             watcher.close()
         assert monitor.stop() == 0
     live, again = recorded["monitor"], monitor.summary()
     assert again["updates"] == live["updates"] and again["lost_samples"] == 0
-    assert again["V"] == pytest.approx(live["V"], rel=1e-12) and again["W"] == pytest.approx(live["W"], rel=1e-9, abs=1e-12)
+    assert again["V"] == pytest.approx(live["V"], rel=1e-12)
+    assert again["W"] == pytest.approx(live["W"], rel=1e-9, abs=1e-12)
 
 
 def _start_recording(tmp_path, domain_id):
@@ -118,8 +120,8 @@ def _start_recording(tmp_path, domain_id):
     plant = graph.start("plant", **{"loop.wait_for": ["trigger", "recorder"]})
     watcher = StatusWatcher(domain_id)
     try:
-        watcher.wait(lambda: watcher.values("pbetc/recorder").get(status_key("written", "/pbetc/profile"), 0) > 3000, 60,
-                     "the recorder to write 3000 profiles", [recorder, trigger, plant])
+        watcher.wait(lambda: watcher.values("pbetc/recorder").get(status_key("written", "/pbetc/profile"), 0) > 3000,
+                     60, "the recorder to write 3000 profiles", [recorder, trigger, plant])
     finally:
         watcher.close()
     return graph, recorder
