@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from tqdm import tqdm
 
 __all__ = ["strict_json", "write_json", "write_text_atomic", "Progress"]
 
@@ -69,22 +70,31 @@ def write_json(path: str | Path, payload: Any) -> None:
 
 
 class Progress:
-    """A one-line progress indicator on a terminal; silent otherwise."""
+    """One refreshing status line on a terminal (a tqdm bar); silent when the stream is not a terminal.
+
+    ``progress(label, fraction, **fields)`` moves the bar to ``fraction`` of the work under
+    ``label`` and shows ``fields`` (e.g. ``updates=7``) after it; ``done()`` removes the line.
+    """
 
     def __init__(self, stream: IO[str] = sys.stderr, enabled: bool | None = None) -> None:
         self.stream = stream
         self.enabled = stream.isatty() if enabled is None else enabled
-        self.last = 0.0
+        self._bar: tqdm | None = None
 
-    def __call__(self, label: str, fraction: float) -> None:
-        now = time.monotonic()
-        if not self.enabled or (now - self.last < 0.2 and fraction < 1):
+    def __call__(self, label: str, fraction: float, **fields: Any) -> None:
+        if not self.enabled:
             return
-        self.last = now
-        self.stream.write(f"\r  {label}: {fraction:6.1%}")
-        self.stream.flush()
+        if self._bar is None:
+            self._bar = tqdm(total=1.0, desc=label, file=self.stream, leave=False, dynamic_ncols=True, mininterval=0.2,
+                             bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
+        bar = self._bar
+        if bar.desc != label:
+            bar.set_description_str(label, refresh=False)
+        if fields:
+            bar.set_postfix(fields, refresh=False)
+        bar.update(min(max(fraction, 0.0), 1.0) - bar.n)
 
     def done(self) -> None:
-        if self.enabled:
-            self.stream.write("\r" + " " * 60 + "\r")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
