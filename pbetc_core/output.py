@@ -12,7 +12,6 @@ import json
 import math
 import os
 import sys
-import time
 from enum import Enum
 from pathlib import Path
 from typing import IO, Any
@@ -79,7 +78,7 @@ class Progress:
     def __init__(self, stream: IO[str] = sys.stderr, enabled: bool | None = None) -> None:
         self.stream = stream
         self.enabled = stream.isatty() if enabled is None else enabled
-        self._bar: tqdm | None = None
+        self._bar: tqdm[None] | None = None
 
     def __call__(self, label: str, fraction: float, **fields: Any) -> None:
         if not self.enabled:
