@@ -78,15 +78,16 @@ class Progress:
     def __init__(self, stream: IO[str] = sys.stderr, enabled: bool | None = None) -> None:
         self.stream = stream
         self.enabled = stream.isatty() if enabled is None else enabled
-        self._bar: tqdm[None] | None = None
+        self._bar: tqdm[Any] | None = None
 
     def __call__(self, label: str, fraction: float, **fields: Any) -> None:
         if not self.enabled:
             return
-        if self._bar is None:
-            self._bar = tqdm(total=1.0, desc=label, file=self.stream, leave=False, dynamic_ncols=True, mininterval=0.2,
-                             bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
         bar = self._bar
+        if bar is None:
+            bar = self._bar = tqdm(total=1.0, desc=label, file=self.stream, leave=False, dynamic_ncols=True,
+                                   mininterval=0.2,
+                                   bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
         if bar.desc != label:
             bar.set_description_str(label, refresh=False)
         if fields:
