@@ -11,6 +11,8 @@ from typing import Any
 
 from .codec import (
     BOUNDARY_FRAME,
+    MAX_EXACT_INTEGER,
+    BoundaryInput,
     LEVEL_ERROR,
     LEVEL_OK,
     LEVEL_STALE,
@@ -116,24 +118,64 @@ class Topic:
         return schema_text(self.type_name)
 
 
+# pbetc topics are relative names, so that `--ros-args -r __ns:=/line_a` namespaces a whole loop;
+# /clock and /diagnostics are global, as ROS convention has them.
 PROFILE = Topic(
-    "/pbetc/profile", "sensor_msgs/msg/Image", Qos("reliable", "keep_last", 1000, "volatile")
+    "pbetc/profile", "sensor_msgs/msg/Image", Qos("reliable", "keep_last", 1000, "volatile")
 )
+# Latched (TRANSIENT_LOCAL, depth 1): a plant, monitor or recorder that starts or restarts gets the
+# input that is acting at once; only the newest input matters, older ones would be stale.
 BOUNDARY_INPUT = Topic(
-    "/pbetc/boundary_input",
+    "pbetc/boundary_input",
     "geometry_msgs/msg/Vector3Stamped",
-    Qos("reliable", "keep_last", 100, "volatile"),
+    Qos("reliable", "keep_last", 1, "transient_local"),
+)
+APPLIED_INPUT = Topic(
+    "pbetc/applied_input",
+    "geometry_msgs/msg/Vector3Stamped",
+    Qos("reliable", "keep_last", 1, "transient_local"),
 )
 CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", Qos("best_effort", "keep_last", 1, "volatile"))
 DIAGNOSTICS = Topic(
     "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos("reliable", "keep_last", 10, "volatile")
 )
-ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, CLOCK, DIAGNOSTICS)
+ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, APPLIED_INPUT, CLOCK, DIAGNOSTICS)
+
+
+def resolved(topic: Topic, namespace: str = "/") -> str:
+    """The fully qualified name of ``topic`` for a node in ``namespace`` (what a bag records)."""
+    if topic.name.startswith("/"):
+        return topic.name
+    return f"{namespace.rstrip('/')}/{topic.name}"
+
+
+def topic_of(resolved_name: str) -> Topic | None:
+    """The contract topic a fully qualified name (``/line_a/pbetc/profile``, ``/clock``) stands for."""
+    for topic in ALL_TOPICS:
+        if resolved_name == topic.name or (not topic.name.startswith("/")
+                                           and resolved_name.endswith("/" + topic.name)):
+            return topic
+    return None
+
+
+def status_name(fully_qualified_node_name: str) -> str:
+    """The /diagnostics status name of a node: ``pbetc`` + its fully qualified name (``pbetc/line_a/trigger``)."""
+    return "pbetc" + (fully_qualified_node_name if fully_qualified_node_name.startswith("/")
+                      else "/" + fully_qualified_node_name)
+
+
+def peer_status_name(namespace: str, node_name: str) -> str:
+    """The status name of node ``node_name`` in ``namespace`` (a peer in the same loop)."""
+    ns = namespace.rstrip("/")
+    return status_name(f"{ns}/{node_name}")
 
 __all__ = [
     "ALL_TOPICS",
+    "APPLIED_INPUT",
     "BOUNDARY_FRAME",
     "BOUNDARY_INPUT",
+    "BoundaryInput",
+    "MAX_EXACT_INTEGER",
     "CLOCK",
     "DIAGNOSTICS",
     "LEVEL_ERROR",
@@ -154,7 +196,11 @@ __all__ = [
     "encode_boundary_input",
     "encode_profile",
     "encode_status",
+    "peer_status_name",
+    "resolved",
     "seconds_to_stamp",
+    "status_name",
+    "topic_of",
     "stamp_to_nanoseconds",
     "stamp_to_seconds",
 ]

@@ -5,7 +5,7 @@ import array
 import math
 import time
 from collections import Counter
-from typing import Any, Callable, Mapping, TypeVar
+from typing import Any, Callable, Mapping, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -100,33 +100,69 @@ def decode_profile(msg: Any, nodes: int) -> tuple[float, np.ndarray]:
     return stamp_to_seconds(msg.header.stamp), u
 
 
-def encode_boundary_input(t_j: float, U: float, j: int) -> Any:
-    """`geometry_msgs/Vector3Stamped` for event j: stamp t_j, vector (U_j, j, 0)."""
+MAX_EXACT_INTEGER = 2**53
+"""Integers up to this travel exactly in a float64 field (the event index j and the epoch)."""
+
+
+class BoundaryInput(NamedTuple):
+    """One boundary input: the sample time ``t`` it was computed from (or, for an acknowledgement, the
+    simulation time the plant applied it), U_j, the event index j and the trigger's epoch.
+
+    Inputs are ordered by ``key`` = (epoch, j): a newer epoch (a restarted trigger) or, in the same
+    epoch, a larger j is newer.
+    """
+
+    t: float
+    U: float
+    j: int
+    epoch: int
+
+    @property
+    def key(self) -> tuple[int, int]:
+        return (self.epoch, self.j)
+
+
+def _check_counter(name: str, value: int) -> None:
+    if isinstance(value, bool) or int(value) != value or not 0 <= value < MAX_EXACT_INTEGER:
+        raise ValueError(f"{name} must be an integer in [0, 2^53), got {value!r}")
+
+
+def encode_boundary_input(t: float, U: float, j: int, epoch: int = 0) -> Any:
+    """`geometry_msgs/Vector3Stamped` for event j of trigger epoch ``epoch``: stamp t, vector (U_j, j, epoch).
+
+    The same shape serves the boundary input (t = t_j) and its acknowledgement (t = the time of application).
+    """
     from geometry_msgs.msg import Vector3Stamped
 
     if not math.isfinite(U):
         raise ValueError(f"U must be finite, got {U!r}")
-    if isinstance(j, bool) or int(j) != j or j < 0:
-        raise ValueError(f"event index must be a non-negative integer, got {j!r}")
+    _check_counter("event index", j)
+    _check_counter("epoch", epoch)
     msg = Vector3Stamped()
-    _set_stamp(msg.header.stamp, t_j)
+    _set_stamp(msg.header.stamp, t)
     msg.header.frame_id = BOUNDARY_FRAME
     msg.vector.x = float(U)
     msg.vector.y = float(j)
-    msg.vector.z = 0.0
+    msg.vector.z = float(epoch)
     return msg
 
 
-def decode_boundary_input(msg: Any) -> tuple[float, float, int]:
-    """(t_j, U_j, j) from a boundary-input message; raises DecodeError."""
+def _counter(value: float) -> bool:
+    return math.isfinite(value) and 0 <= value < MAX_EXACT_INTEGER and value == int(value)
+
+
+def decode_boundary_input(msg: Any) -> BoundaryInput:
+    """(t, U_j, j, epoch) from a boundary-input or applied-input message; raises DecodeError."""
     if msg.header.frame_id != BOUNDARY_FRAME:
         raise DecodeError("wrong_frame", repr(msg.header.frame_id))
-    U, j = float(msg.vector.x), float(msg.vector.y)
+    U, j, epoch = float(msg.vector.x), float(msg.vector.y), float(msg.vector.z)
     if not math.isfinite(U):
         raise DecodeError("non_finite", f"U = {U!r}")
-    if not (math.isfinite(j) and j >= 0 and j == int(j)):
+    if not _counter(j):
         raise DecodeError("bad_index", f"j = {j!r}")
-    return stamp_to_seconds(msg.header.stamp), U, int(j)
+    if not _counter(epoch):
+        raise DecodeError("bad_epoch", f"epoch = {epoch!r}")
+    return BoundaryInput(stamp_to_seconds(msg.header.stamp), U, int(j), int(epoch))
 
 
 def encode_status(

@@ -81,20 +81,21 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     rejected: dict[str, int] = {}
     for msg in read_messages(bag_path):
         obj = decode(msg)
+        topic = ms.topic_of(msg.topic)
         try:
-            if msg.topic == ms.CLOCK.name:
+            if topic is ms.CLOCK:
                 stamps.setdefault(msg.topic, []).append(ms.stamp_to_nanoseconds(obj.clock))
                 continue
             header = getattr(obj, "header", None)
             t_ns = ms.stamp_to_nanoseconds(header.stamp) if header is not None else msg.log_time_ns
             stamps.setdefault(msg.topic, []).append(t_ns)
-            if msg.topic == ms.PROFILE.name:
+            if topic is ms.PROFILE:
                 _, u = ms.decode_profile(obj, int(obj.width))
                 prof_ns.append(t_ns)
                 prof_u.append(u)
-            elif msg.topic == ms.BOUNDARY_INPUT.name:
-                _, U, j = ms.decode_boundary_input(obj)
-                inputs.append((t_ns, U, j))
+            elif topic is ms.BOUNDARY_INPUT:
+                inp = ms.decode_boundary_input(obj)
+                inputs.append((t_ns, inp.U, inp.j))
         except ms.DecodeError as exc:
             rejected[f"{msg.topic}:{exc.reason}"] = rejected.get(f"{msg.topic}:{exc.reason}", 0) + 1
     topics: dict[str, TopicStats] = {

@@ -113,9 +113,10 @@ def profile_publishers(node: Node) -> int:
 
 
 def ready_peers(statuses: dict[str, dict[str, Any]], wanted: Sequence[str] | set[str]) -> set[str]:
-    """Names in ``wanted`` whose decoded /diagnostics status says they see the profile publisher."""
-    return {name.rsplit("/", 1)[-1] for name, status in statuses.items()
-            if name.rsplit("/", 1)[-1] in wanted and status["values"].get("profile_publishers", 0) >= 1}
+    """Status names in ``wanted`` (see :func:`msg_schemas.peer_status_name`) whose decoded /diagnostics
+    status says they see the profile publisher."""
+    return {name for name, status in statuses.items()
+            if name in wanted and status["values"].get("profile_publishers", 0) >= 1}
 
 
 _STOP = threading.Event()

@@ -93,6 +93,9 @@ class DemoBagSummary(DemoSummary, total=False):
 DEMO_KEYS: tuple[str, ...] = tuple(sorted(DemoSummary.__required_keys__))
 """Keys every demo summary has."""
 
+# The demo runs its loop in the root namespace: these are the names its nodes and bag use.
+PROFILE, INPUT, CLOCK = (ms.resolved(t) for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK))
+
 
 class StatusWatcher:
     """Latest /diagnostics status per name, for waiting on events instead of sleeping."""
@@ -191,8 +194,7 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
                 done = done and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
             if recorder is not None and recorder.alive():
                 rv = watcher.values("pbetc/recorder")
-                done = done and rv.get(status_key("received", ms.PROFILE.name), 0) >= sent and \
-                    rv.get(status_key("received", ms.BOUNDARY_INPUT.name), 0) >= tv.get("boundary_input_sent", 0)
+                done = done and rv.get(status_key("received", ms.resolved(ms.PROFILE)), 0) >= sent
             return done
 
         try:
@@ -217,7 +219,7 @@ def message_sizes(nodes: int) -> dict[str, int]:
     """Serialized CDR bytes of one message per topic, for a profile of ``nodes`` grid values."""
     return {
         "profile": len(serialize_message(ms.encode_profile(1.0, np.zeros(nodes)))),
-        "boundary_input": len(serialize_message(ms.encode_boundary_input(1.0, 0.5, 3))),
+        "boundary_input": len(serialize_message(ms.encode_boundary_input(1.0, 0.5, 3, 1_700_000_000_000))),
         "clock": len(serialize_message(ms.CLOCK.msg_class()(clock=ms.seconds_to_stamp(1.0)))),
     }
 
@@ -255,12 +257,11 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
         "monitor_crosscheck_compared": get(m, "crosscheck_compared"),
         "actuation_delay_p50_s": get(p, "actuation_delay_p50_s"),
         "actuation_delay_p99_s": get(p, "actuation_delay_p99_s"),
-        "messages": {ms.PROFILE.name: sent_profiles, ms.BOUNDARY_INPUT.name: inputs,
-                     ms.CLOCK.name: get(p, "clock_messages_sent")},
+        "messages": {PROFILE: sent_profiles, INPUT: inputs, CLOCK: get(p, "clock_messages_sent")},
         "bytes": {
-            ms.PROFILE.name: sent_profiles * sizes["profile"] if sizes and sent_profiles is not None else None,
-            ms.BOUNDARY_INPUT.name: inputs * sizes["boundary_input"] if sizes and inputs is not None else None,
-            ms.CLOCK.name: int(p["clock_messages_sent"]) * sizes["clock"] if sizes and p is not None else None},
+            PROFILE: sent_profiles * sizes["profile"] if sizes and sent_profiles is not None else None,
+            INPUT: inputs * sizes["boundary_input"] if sizes and inputs is not None else None,
+            CLOCK: int(p["clock_messages_sent"]) * sizes["clock"] if sizes and p is not None else None},
         "exit_codes": dict(run.get("codes", {})), "crashed": _crashed(outcomes), "wall_s": run.get("wall_s"),
     }
     if run.get("bag") and run.get("recorder") is not None:
@@ -271,7 +272,7 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
 def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
     bag = analyze_bag(run["bag"])
     topics = bag["topics"]
-    prof, inp = topics.get(ms.PROFILE.name), topics.get(ms.BOUNDARY_INPUT.name)
+    prof, inp = topics.get(PROFILE), topics.get(INPUT)
     out.update({
         "source": "bag", "bag": run["bag"],
         "updates": bag["updates"], "boundary_input_recorded": inp["count"] if inp else 0,

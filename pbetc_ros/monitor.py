@@ -31,8 +31,8 @@ from .summaries import MonitorSummary
 class MonitorNode(PbetcNode):
     def __init__(self) -> None:
         super().__init__("monitor")
-        self.trigger_status = "pbetc/" + self.param("loop.trigger_name", "trigger",
-                                                    "node name of the trigger to follow")
+        self.trigger_status = self.peer_status(self.param("loop.trigger_name", "trigger",
+                                                          "node name of the trigger to follow (same namespace)"))
         self.log_period = self.param("loop.log_period", 2.0, "wall seconds between console lines")
         scenario = self.scenario()
         self.design = scenario.design
@@ -80,7 +80,7 @@ class MonitorNode(PbetcNode):
         if got is None:
             self.warn(f"rejected boundary input: {self.input_checker.last_error}")
             return
-        t_j, U, j = got
+        t_j, U, j, _ = got
         self.inputs[j] = (t_j, U)
         self.input_by_stamp[self._key(t_j)] = U
         while self.inputs_complete in self.inputs:

@@ -60,7 +60,20 @@ class PbetcNode(Node):
     def publish_status(self) -> None:
         c = self.counters()
         level, text, t = self.status(c)
-        self.status_pub.publish(ms.encode_status(f"pbetc/{self.get_name()}", level, text, status_values(c), t))
+        self.status_pub.publish(ms.encode_status(self.status_name, level, text, status_values(c), t))
+
+    @property
+    def status_name(self) -> str:
+        """``pbetc`` + the fully qualified node name: namespaced loops do not mix on the global /diagnostics."""
+        return ms.status_name(self.get_fully_qualified_name())
+
+    def peer_status(self, node_name: str) -> str:
+        """The status name of a peer node in this node's namespace."""
+        return ms.peer_status_name(self.get_namespace(), node_name)
+
+    def resolved(self, topic: ms.Topic) -> str:
+        """The fully qualified name this node uses for ``topic``."""
+        return ms.resolved(topic, self.get_namespace())
 
     def shutdown(self) -> None:
         if self.loop["summary_file"]:

@@ -1,9 +1,15 @@
 """``plant`` node: simulates the PDE with pbetc_core and publishes the sampled profile.
 
-Publishes ``/pbetc/profile`` every sensor period and ``/clock`` (simulation
-time) every ``loop.clock_period``, paced by ``loop.real_time_factor``; applies each boundary input from
-its arrival (zero-order hold) and measures the actuation delay (arrival
-simulation time minus the sample time t_j the input was computed from). The
+Publishes ``pbetc/profile`` every sensor period and ``/clock`` (simulation
+time) every ``loop.clock_period``, paced by ``loop.real_time_factor``. Applies a
+boundary input from its arrival (zero-order hold) only if it is newer than the
+one it holds (a newer trigger epoch, or a larger event index j in the same epoch);
+older ones (reordered by the network, or from a trigger that has been replaced)
+are counted as stale and ignored, a repeat of the held one (a resend) is
+acknowledged again. Every applied input is acknowledged on ``pbetc/applied_input``
+(stamp = the simulation time it took effect), latched like the input itself, so the
+trigger and the monitor know which input is acting. The actuation delay is the
+application time minus the sample time t_j the input was computed from. The
 clock does not start until every peer in ``loop.wait_for`` reports that it
 sees the profile publisher, so no sample is lost at start.
 """
@@ -22,7 +28,7 @@ from pbetc_core.model import PlantModel
 
 from .common import ready_peers, run_node, wait_until
 from .node import PbetcNode
-from .summaries import PlantSummary
+from .summaries import InputRecord, PlantSummary
 
 
 class PlantNode(PbetcNode):
@@ -44,18 +50,23 @@ class PlantNode(PbetcNode):
         horizon = self.loop["horizon"]
         self.last_index = int(math.floor(horizon / self.period + 1e-9)) if horizon > 0 else None
         self.U = 0.0
+        self.held: ms.BoundaryInput | None = None
+        self._applied_t = 0.0  # simulation time at which the held input took effect
         self.n = -1
         self.done = False
-        self.inputs_received = 0
-        self.last_input_index = -1
+        self.inputs_received = self.inputs_stale = self.inputs_repeated = 0
         self.missed_inputs = 0
         self.delays: list[float] = []
         self.input_times: list[float] = []
+        self.input_log: list[InputRecord] = []
         self.peer_ready: set[str] = set()
+        self.peer_names = {self.peer_status(p) for p in self.peers}
         self.checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
         self.clock_pub = self.create_publisher(ms.CLOCK.msg_class(), ms.CLOCK.name, ms.CLOCK.qos_profile())
+        self.applied_pub = self.create_publisher(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name,
+                                                 ms.APPLIED_INPUT.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
@@ -69,12 +80,12 @@ class PlantNode(PbetcNode):
         return u
 
     def on_status(self, msg: Any) -> None:
-        self.peer_ready |= ready_peers(ms.decode_status(msg), self.peers)
+        self.peer_ready |= ready_peers(ms.decode_status(msg), self.peer_names)
 
     def start(self, executor: Executor) -> None:
         timeout = self.loop["match_timeout"]
         wait_until(executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
-                   and self.peer_ready >= set(self.peers), timeout,
+                   and self.peer_ready >= self.peer_names, timeout,
                    f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}")
         self.get_logger().info(
             f"peers {', '.join(self.peers)} matched; starting the clock: sensor period {self.period:g} s, "
@@ -118,18 +129,38 @@ class PlantNode(PbetcNode):
         return max(self.n, 0) * self.period
 
     def on_input(self, msg: Any) -> None:
-        got = self.checker.accept(ms.decode_boundary_input, msg)
-        if got is None:
-            self.warn(f"rejected boundary input: {self.checker.last_error}")
+        try:
+            got = ms.decode_boundary_input(msg)
+        except ms.DecodeError as err:
+            self.checker.reject(err)
+            self.warn(f"rejected boundary input: {err}")
             return
-        t_j, U, j = got
-        self.U = U
         self.inputs_received += 1
-        if j != self.last_input_index + 1:
-            self.missed_inputs += max(0, j - self.last_input_index - 1)
-        self.last_input_index = j
-        self.delays.append(self.sim_time - t_j)
-        self.input_times.append(t_j)
+        record: InputRecord = {"epoch": got.epoch, "j": got.j, "t_j": got.t, "U": got.U,
+                               "received_wall": time.time(), "applied_t": None, "outcome": "applied"}
+        held = self.held
+        if held is not None and got.key == held.key:
+            self.inputs_repeated += 1  # a resend: the first acknowledgement may have been lost
+            record["outcome"] = "repeat"
+            self.acknowledge(self._applied_t, got)
+        elif held is not None and got.key < held.key:
+            self.inputs_stale += 1
+            record["outcome"] = "stale"
+            self.warn(f"ignored a stale boundary input (epoch {got.epoch}, j {got.j}): holding "
+                      f"(epoch {held.epoch}, j {held.j})")
+        else:
+            if held is not None and got.epoch == held.epoch:
+                self.missed_inputs += max(0, got.j - held.j - 1)
+            self.held, self.U, self._applied_t = got, got.U, self.sim_time
+            record["applied_t"] = self._applied_t
+            self.delays.append(self._applied_t - got.t)
+            self.input_times.append(got.t)
+            self.acknowledge(self._applied_t, got)
+        self.input_log.append(record)
+
+    def acknowledge(self, applied_t: float, inp: ms.BoundaryInput) -> None:
+        """Publish which input acts since when (latched, so late joiners learn it at once)."""
+        self.applied_pub.publish(ms.encode_boundary_input(applied_t, inp.U, inp.j, inp.epoch))
 
     def counters(self) -> PlantSummary:
         d = np.asarray(self.delays)
@@ -142,14 +173,18 @@ class PlantNode(PbetcNode):
             "real_time_factor": self.loop["real_time_factor"], "horizon_s": self.loop["horizon"],
             "profile_messages_sent": self.n + 1, "profile_bytes_sent": self.profile_bytes,
             "clock_messages_sent": self.clock_sent, "boundary_input_received": self.inputs_received,
+            "boundary_input_applied": len(self.delays), "boundary_input_stale": self.inputs_stale,
+            "boundary_input_repeated": self.inputs_repeated,
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
+            "held_epoch": self.held.epoch if self.held else None, "held_j": self.held.j if self.held else None,
+            "held_U": self.U, "held_since_t": self._applied_t if self.held else None,
             "actuation_delay_p50_s": delay(50), "actuation_delay_p99_s": delay(99),
             "actuation_delay_max_s": delay(100), "finished": self.done, "sim_time": self.sim_time,
-            "input_times": list(self.input_times),
+            "input_times": list(self.input_times), "inputs": list(self.input_log),
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:
-        level = ms.LEVEL_WARN if self.checker.rejected or self.missed_inputs else ms.LEVEL_OK
+        level = ms.LEVEL_WARN if self.checker.rejected else ms.LEVEL_OK
         return level, "finished" if self.done else ("running" if self.n >= 0 else "waiting for peers"), self.sim_time
 
 

@@ -25,7 +25,7 @@ import rclpy
 import msg_schemas as ms
 from pbetc_core.validation import ParameterError
 
-from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, BagError, BagWriter
+from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, BagError, BagWriter, ChannelSpec
 from .common import profile_publishers, run_node
 from .node import PbetcNode
 from .summaries import RecorderSummary
@@ -37,22 +37,25 @@ class RecorderNode(PbetcNode):
         output = self.param("record.output", "", "bag folder to create (default: pbetc_bag_<date>)")
         compression = self.param("record.compression", "zstd", "chunk compression: zstd, lz4 or none")
         self.profile_every = int(self.param("record.profile_every", 1, "keep every N-th profile message"))
-        names = list(self.param("record.topics", [t.name for t in ms.ALL_TOPICS], "topics to record"))
+        names = list(self.param("record.topics", [t.name for t in ms.ALL_TOPICS],
+                                "topics to record (relative names resolve in this node's namespace)"))
         if self.profile_every < 1:
             raise ParameterError(f"violated: record.profile_every >= 1 (got {self.profile_every})")
-        known = {t.name: t for t in ms.ALL_TOPICS}
-        unknown = [n for n in names if n not in known]
+        known = {self.resolved(t): t for t in ms.ALL_TOPICS}
+        wanted = [self.resolve_topic_name(n) for n in names]
+        unknown = [n for n, r in zip(names, wanted) if r not in known]
         if unknown:
             raise ParameterError(f"violated: record.topics must be pbetc topics ({', '.join(known)}); got {unknown}")
-        topics = [known[n] for n in names]
+        topics = [known[r] for r in wanted]
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {CONFIG_KEY: self.cfg.to_yaml(), PROFILE_EVERY_KEY: str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}
         try:
-            self.writer = BagWriter(self.path, topics, compression=compression, custom_data=custom)
+            self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in topics],
+                                    compression=compression, custom_data=custom)
         except BagError as exc:
             raise ParameterError(f"record.output / record.compression: {exc}") from None
-        self.received = {t.name: 0 for t in topics}
+        self.received = {self.resolved(t): 0 for t in topics}
         self.skipped_profiles = 0
         self.taker = rclpy.create_node(f"{self.get_name()}_take", context=self.context)
         self.subscriptions_to_take = []
@@ -60,14 +63,14 @@ class RecorderNode(PbetcNode):
             qos = topic.qos_profile()
             qos.depth = max(qos.depth, 1000)  # same policies as offered, a deep queue so bursts are not overwritten
             sub = self.taker.create_subscription(topic.msg_class(), topic.name, lambda msg: None, qos, raw=True)
-            self.subscriptions_to_take.append((topic.name, sub))
+            self.subscriptions_to_take.append((self.resolved(topic), sub))
         self.create_timer(0.002, self.take_all)
         self.get_logger().info(f"recording {', '.join(names)} to {self.path} ({compression})")
 
     def take_all(self) -> None:
         """Write every message queued on the subscriptions, with its MessageInfo timestamps."""
         for name, sub in self.subscriptions_to_take:
-            profile = name == ms.PROFILE.name
+            profile = name == self.resolved(ms.PROFILE)
             with sub.handle:
                 while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
                     data, info = taken

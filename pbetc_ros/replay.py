@@ -44,11 +44,11 @@ def replay(bag: str, *, rate: float = 1.0, topics: list[str] | None = None, wait
     if not rate > 0:
         raise BagError(f"--rate must be > 0 (got {rate!r})")
     info = bag_info(bag)
-    known = {t.name: t for t in ms.ALL_TOPICS}
     missing = [n for n in (topics or []) if n not in info["topics"]]
     if missing:
         raise BagError(f"topics not in the bag {bag}: {', '.join(missing)}")
-    names = [n for n in (topics or list(info["topics"])) if n in info["topics"] and n in known]
+    known = {n: t for n in (topics or list(info["topics"])) if (t := ms.topic_of(n)) is not None}
+    names = list(known)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("pbetc_replay", context=context)
@@ -56,7 +56,7 @@ def replay(bag: str, *, rate: float = 1.0, topics: list[str] | None = None, wait
     executor.add_node(node)
     pubs = {n: node.create_publisher(known[n].msg_class(), n, known[n].qos_profile()) for n in names}
     ready: set[str] = set()
-    wanted = set(wait_for or [])
+    wanted = {ms.peer_status_name("/", name) for name in (wait_for or [])}
 
     def on_status(msg: Any) -> None:
         ready.update(ready_peers(ms.decode_status(msg), wanted))

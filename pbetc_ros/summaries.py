@@ -19,6 +19,19 @@ __all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary"
            "status_values", "read_summary"]
 
 
+class InputRecord(TypedDict):
+    """One boundary input as the plant saw it: ``outcome`` is applied, stale (older than the held one,
+    ignored) or repeat (the held one again: a resend, acknowledged again)."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    received_wall: float  # time.time() at arrival (one clock for every process on this machine)
+    applied_t: float | None  # simulation time it took effect
+    outcome: str
+
+
 class PlantSummary(TypedDict):
     node: str
     cpu_s: float
@@ -29,14 +42,22 @@ class PlantSummary(TypedDict):
     profile_bytes_sent: int
     clock_messages_sent: int
     boundary_input_received: int
+    boundary_input_applied: int
+    boundary_input_stale: int
+    boundary_input_repeated: int
     boundary_input_missed: int
     boundary_input_rejected: dict[str, int]
+    held_epoch: int | None
+    held_j: int | None
+    held_U: float
+    held_since_t: float | None
     actuation_delay_p50_s: float | None
     actuation_delay_p99_s: float | None
     actuation_delay_max_s: float | None
     finished: bool
     sim_time: float
     input_times: list[float]
+    inputs: list[InputRecord]
 
 
 class TriggerSummary(TypedDict):

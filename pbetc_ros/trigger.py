@@ -10,6 +10,7 @@ sequence are counted as lost. Status (V, W, m, updates, dwell) goes to
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,7 @@ class TriggerNode(PbetcNode):
         self.functionals = ProfileFunctionals(self.design)
         self.trigger = scenario.make_trigger()
         self.started = False
+        self.epoch = time.time_ns() // 1_000_000  # a new epoch for every start of a trigger (ms since 1970)
         self.inputs_sent = 0
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
@@ -56,7 +58,7 @@ class TriggerNode(PbetcNode):
             self.publish_input(t, self.trigger.U)
 
     def publish_input(self, t: float, U: float) -> None:
-        self.input_pub.publish(ms.encode_boundary_input(t, U, self.trigger.updates - 1))
+        self.input_pub.publish(ms.encode_boundary_input(t, U, self.trigger.updates - 1, self.epoch))
         self.inputs_sent += 1
 
     def counters(self) -> TriggerSummary:

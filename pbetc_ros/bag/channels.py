@@ -34,8 +34,9 @@ class ChannelSpec:
     type_hash: str
 
     @classmethod
-    def from_topic(cls, topic: ms.Topic) -> ChannelSpec:
-        return cls(topic.name, topic.type_name, topic.schema_text(), topic.offered_qos_yaml(),
+    def from_topic(cls, topic: ms.Topic, namespace: str = "/") -> ChannelSpec:
+        """The channel of ``topic`` as a node in ``namespace`` resolves it (rosbag2 records full names)."""
+        return cls(ms.resolved(topic, namespace), topic.type_name, topic.schema_text(), topic.offered_qos_yaml(),
                    topic.offered_qos_yaml(names=True), type_hash(topic.type_name) or "")
 
     @classmethod

@@ -99,27 +99,35 @@ def test_profile_encode_rejects_bad_input(u):
 
 
 def test_boundary_round_trip():
-    msg = ms.encode_boundary_input(0.004, -3.25, 7)
+    msg = ms.encode_boundary_input(0.004, -3.25, 7, 1_765_000_000_123)
     assert msg.header.frame_id == "pbetc_boundary_x1"
-    assert (msg.vector.x, msg.vector.y, msg.vector.z) == (-3.25, 7.0, 0.0)
-    assert ms.decode_boundary_input(msg) == (0.004, -3.25, 7)
-    assert ms.decode_boundary_input(ms.encode_boundary_input(0.0, 0.0, 0)) == (0.0, 0.0, 0)
+    assert (msg.vector.x, msg.vector.y, msg.vector.z) == (-3.25, 7.0, 1_765_000_000_123.0)
+    got = ms.decode_boundary_input(msg)
+    assert got == (0.004, -3.25, 7, 1_765_000_000_123) and got.key == (1_765_000_000_123, 7)
+    assert ms.decode_boundary_input(ms.encode_boundary_input(0.0, 0.0, 0)) == (0.0, 0.0, 0, 0)
 
 
-@pytest.mark.parametrize("U,j", [(math.nan, 1), (math.inf, 1), (1.0, -1), (1.0, 1.5), (1.0, True)])
-def test_boundary_encode_rejects(U, j):
+def test_inputs_order_by_epoch_then_index():
+    a, b, c = (ms.BoundaryInput(0.0, 1.0, j, e) for j, e in ((5, 10), (6, 10), (0, 11)))
+    assert a.key < b.key < c.key  # a restarted trigger (epoch 11) is newer whatever its j
+
+
+@pytest.mark.parametrize("U,j,epoch", [(math.nan, 1, 0), (math.inf, 1, 0), (1.0, -1, 0), (1.0, 1.5, 0),
+                                       (1.0, True, 0), (1.0, 1, -1), (1.0, 1, 0.5), (1.0, 1, 2**53)])
+def test_boundary_encode_rejects(U, j, epoch):
     with pytest.raises(ValueError):
-        ms.encode_boundary_input(0.0, U, j)
+        ms.encode_boundary_input(0.0, U, j, epoch)
 
 
 @pytest.mark.parametrize(
-    "x,y,expected",
-    [(math.nan, 1.0, "non_finite"), (-math.inf, 1.0, "non_finite"), (1.0, -1.0, "bad_index"),
-     (1.0, 2.5, "bad_index"), (1.0, math.nan, "bad_index"), (1.0, math.inf, "bad_index")],
+    "x,y,z,expected",
+    [(math.nan, 1.0, 0.0, "non_finite"), (-math.inf, 1.0, 0.0, "non_finite"), (1.0, -1.0, 0.0, "bad_index"),
+     (1.0, 2.5, 0.0, "bad_index"), (1.0, math.nan, 0.0, "bad_index"), (1.0, math.inf, 0.0, "bad_index"),
+     (1.0, 1.0, -2.0, "bad_epoch"), (1.0, 1.0, 0.25, "bad_epoch"), (1.0, 1.0, math.nan, "bad_epoch")],
 )
-def test_boundary_decode_rejects(x, y, expected):
+def test_boundary_decode_rejects(x, y, z, expected):
     msg = ms.encode_boundary_input(0.0, 0.0, 0)
-    msg.vector.x, msg.vector.y = x, y
+    msg.vector.x, msg.vector.y, msg.vector.z = x, y, z
     assert reason(ms.decode_boundary_input, msg) == expected
 
 

@@ -20,7 +20,9 @@ def sample(topic):
     if topic is ms.PROFILE:
         return ms.encode_profile(0.125, u)
     if topic is ms.BOUNDARY_INPUT:
-        return ms.encode_boundary_input(0.004, -2.5, 3)
+        return ms.encode_boundary_input(0.004, -2.5, 3, 1_765_000_000_000)
+    if topic is ms.APPLIED_INPUT:
+        return ms.encode_boundary_input(0.011, -2.5, 3, 1_765_000_000_000)
     if topic is ms.CLOCK:
         from rosgraph_msgs.msg import Clock
 
@@ -137,5 +139,5 @@ def test_mcap_file_round_trip():
         assert_same(sample(topic), got[topic.name])
     t, u = ms.decode_profile(got[ms.PROFILE.name], 11)
     assert t == 0.125 and np.array_equal(u, np.linspace(-1.0, 1.0, 11) ** 3)
-    assert ms.decode_boundary_input(got[ms.BOUNDARY_INPUT.name]) == (0.004, -2.5, 3)
+    assert ms.decode_boundary_input(got[ms.BOUNDARY_INPUT.name]) == (0.004, -2.5, 3, 1_765_000_000_000)
     assert ms.decode_status(got[ms.DIAGNOSTICS.name])["pbetc/plant"]["values"] == {"n": 3, "x": 0.1}

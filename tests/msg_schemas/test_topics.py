@@ -24,13 +24,13 @@ def test_import_does_not_pull_ros():
 
 
 def test_contract_constants():
-    assert ms.PROFILE.name == "/pbetc/profile" and ms.PROFILE.type_name == "sensor_msgs/msg/Image"
+    assert ms.PROFILE.name == "pbetc/profile" and ms.PROFILE.type_name == "sensor_msgs/msg/Image"
     assert ms.PROFILE.qos == ms.Qos("reliable", "keep_last", 1000, "volatile")
-    assert ms.BOUNDARY_INPUT.type_name == "geometry_msgs/msg/Vector3Stamped"
-    assert ms.BOUNDARY_INPUT.qos == ms.Qos("reliable", "keep_last", 100, "volatile")
+    assert ms.BOUNDARY_INPUT.type_name == ms.APPLIED_INPUT.type_name == "geometry_msgs/msg/Vector3Stamped"
+    assert ms.BOUNDARY_INPUT.qos == ms.APPLIED_INPUT.qos == ms.Qos("reliable", "keep_last", 1, "transient_local")
     assert ms.CLOCK.name == "/clock" and ms.CLOCK.qos == ms.Qos("best_effort", "keep_last", 1, "volatile")
     assert ms.DIAGNOSTICS.qos == ms.Qos("reliable", "keep_last", 10, "volatile")
-    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS)
+    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.APPLIED_INPUT, ms.CLOCK, ms.DIAGNOSTICS)
     with pytest.raises(AttributeError):
         ms.PROFILE.name = "/x"
     with pytest.raises(ValueError):
@@ -87,3 +87,19 @@ def test_offered_qos_yaml_exact_text():
         "  liveliness_lease_duration:\n    sec: 2147483647\n    nsec: 4294967295\n"
         "  avoid_ros_namespace_conventions: false"
     )
+
+
+def test_pbetc_topics_are_relative_so_namespaces_work():
+    assert [t.name.startswith("/") for t in ms.ALL_TOPICS] == [False, False, False, True, True]
+    assert ms.resolved(ms.PROFILE) == "/pbetc/profile" and ms.resolved(ms.PROFILE, "/line_a") == "/line_a/pbetc/profile"
+    assert ms.resolved(ms.CLOCK, "/line_a") == "/clock"
+    assert ms.topic_of("/line_b/pbetc/applied_input") is ms.APPLIED_INPUT and ms.topic_of("/pbetc/profile") is ms.PROFILE
+    assert ms.topic_of("/diagnostics") is ms.DIAGNOSTICS and ms.topic_of("/other") is None
+    assert ms.topic_of("/pbetc/profile_raw") is None
+
+
+def test_status_names_carry_the_namespace():
+    assert ms.status_name("/trigger") == "pbetc/trigger"
+    assert ms.status_name("/line_a/trigger") == "pbetc/line_a/trigger"
+    assert ms.peer_status_name("/", "trigger") == "pbetc/trigger"
+    assert ms.peer_status_name("/line_a", "monitor") == "pbetc/line_a/monitor"

@@ -18,6 +18,7 @@ from pbetc_ros.bag import BagError, BagWriter, bag_info, decode, load_metadata, 
 
 HORIZON = 3.0
 NS = 1_000_000_000
+PROFILE, INPUT, APPLIED, CLOCK, DIAG = (ms.resolved(t) for t in ms.ALL_TOPICS)  # names as the bag records them
 
 
 def closed_loop(horizon: float = HORIZON):
@@ -54,15 +55,15 @@ def write_bag(folder: Path, loop, compression: str = "zstd", chunk_size: int = 1
     event_at = {round(t * NS): (j, U) for j, (t, U) in enumerate(events)}
     for n, (t, u) in enumerate(profiles):
         t_ns = round(t * NS)
-        w.write(ms.CLOCK.name, serialize_message(Clock(clock=ms.seconds_to_stamp(t))), t_ns, t_ns)
-        w.write(ms.PROFILE.name, serialize_message(ms.encode_profile(t, u)), t_ns + 50_000, t_ns)
+        w.write(CLOCK, serialize_message(Clock(clock=ms.seconds_to_stamp(t))), t_ns, t_ns)
+        w.write(PROFILE, serialize_message(ms.encode_profile(t, u)), t_ns + 50_000, t_ns)
         if t_ns in event_at:
             j, U = event_at[t_ns]
-            w.write(ms.BOUNDARY_INPUT.name, serialize_message(ms.encode_boundary_input(t, U, j)),
+            w.write(INPUT, serialize_message(ms.encode_boundary_input(t, U, j)),
                     t_ns + 100_000, t_ns + 90_000)
         if n % 500 == 0:
             status = ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "ok", {"t": t, "updates": len(events)}, t)
-            w.write(ms.DIAGNOSTICS.name, serialize_message(status), t_ns + 200_000, t_ns + 200_000)
+            w.write(DIAG, serialize_message(status), t_ns + 200_000, t_ns + 200_000)
     w.close()
     w.close()  # idempotent
     return w
@@ -81,8 +82,8 @@ def test_writer_layout_and_metadata(bag, loop):
     meta = load_metadata(bag)
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
-    assert counts == {ms.PROFILE.name: len(profiles), ms.BOUNDARY_INPUT.name: len(events),
-                      ms.CLOCK.name: len(profiles), ms.DIAGNOSTICS.name: 7}
+    assert counts == {PROFILE: len(profiles), INPUT: len(events), APPLIED: 0,
+                      CLOCK: len(profiles), DIAG: 7}
     assert meta["message_count"] == sum(counts.values()) == meta["files"][0]["message_count"]
     assert meta["relative_file_paths"] == ["run_0.mcap"]
     tm = meta["topics_with_message_count"][0]["topic_metadata"]
@@ -91,7 +92,7 @@ def test_writer_layout_and_metadata(bag, loop):
     info = bag_info(bag)
     assert info["summary"] and info["compression"] == ["zstd"] and info["metadata_yaml"]
     assert info["custom_data"]["strategy"] == "p-cetc"
-    assert info["topics"][ms.PROFILE.name]["bytes"] == len(profiles) * len(
+    assert info["topics"][PROFILE]["bytes"] == len(profiles) * len(
         serialize_message(ms.encode_profile(0.0, profiles[0][1])))
 
 
@@ -105,21 +106,21 @@ def test_rosbags_and_mcap_ros2_read_it(bag, loop):
     assert [m.log_time_ns for m in mine] == sorted(m.log_time_ns for m in mine)
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         assert {c.topic: c.msgcount for c in reader.connections} == {
-            ms.PROFILE.name: len(profiles), ms.BOUNDARY_INPUT.name: len(events), ms.CLOCK.name: len(profiles),
-            ms.DIAGNOSTICS.name: 7}
-        conn = [c for c in reader.connections if c.topic == ms.BOUNDARY_INPUT.name]
+            PROFILE: len(profiles), INPUT: len(events), APPLIED: 0, CLOCK: len(profiles),
+            DIAG: 7}
+        conn = [c for c in reader.connections if c.topic == INPUT]
         got = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conn)]
         assert [(m.vector.x, int(m.vector.y)) for m in got] == [(U, j) for j, (_, U) in enumerate(events)]
-        conn = [c for c in reader.connections if c.topic == ms.PROFILE.name]
+        conn = [c for c in reader.connections if c.topic == PROFILE]
         last = None
         for c, _, raw in reader.messages(connections=conn):
             last = reader.deserialize(raw, c.msgtype)
         np.testing.assert_array_equal(np.frombuffer(last.data, "<f8"), profiles[-1][1])
     via_mcap = [(m.channel.topic, m.ros_msg) for m in read_ros2_messages(str(bag / "run_0.mcap"))]
     assert len(via_mcap) == len(mine)
-    inputs = [msg for topic, msg in via_mcap if topic == ms.BOUNDARY_INPUT.name]
+    inputs = [msg for topic, msg in via_mcap if topic == INPUT]
     assert [m.vector.x for m in inputs] == [U for _, U in events]
-    first = decode(next(m for m in mine if m.topic == ms.PROFILE.name))
+    first = decode(next(m for m in mine if m.topic == PROFILE))
     np.testing.assert_array_equal(ms.decode_profile(first, 201)[1], profiles[0][1])
 
 
@@ -131,8 +132,8 @@ def test_analyze_matches_the_trigger(bag, loop, tmp_path):
     assert res["event_times"] == pytest.approx([t for t, _ in events], abs=1e-12)
     assert res["sensor_period_s"] == pytest.approx(1e-3) and res["horizon_s"] == pytest.approx(HORIZON)
     assert res["reduction_factor"] == pytest.approx(len(profiles) / len(events))
-    assert res["topics"][ms.PROFILE.name]["rate_hz"] == pytest.approx(1000.0)
-    assert res["topics"][ms.CLOCK.name]["rate_hz"] == pytest.approx(1000.0)
+    assert res["topics"][PROFILE]["rate_hz"] == pytest.approx(1000.0)
+    assert res["topics"][CLOCK]["rate_hz"] == pytest.approx(1000.0)
     tr = res["traces"]
     assert len(tr["V"]) == len(profiles) <= 5000
     np.testing.assert_allclose(tr["V"], V, rtol=1e-9)
@@ -161,7 +162,7 @@ def test_repair_after_sigkill(bag, tmp_path):
     assert report["complete"] is False and 0 < report["bytes_lost"] < len(data)
     full = {t: v["count"] for t, v in bag_info(bag)["topics"].items()}
     rec = report["recovered_messages"]
-    assert 0 < rec[ms.PROFILE.name] < full[ms.PROFILE.name] and report["total_recovered"] == sum(rec.values())
+    assert 0 < rec[PROFILE] < full[PROFILE] and report["total_recovered"] == sum(rec.values())
     assert sorted(p.name for p in killed.iterdir()) == ["metadata.yaml", "run_0.mcap", "run_0.mcap.damaged"]
     # a prefix of the original, in order
     orig = list(read_messages(bag))
@@ -182,9 +183,9 @@ def test_subsampled_profiles_have_no_offline_v(tmp_path, loop):
     w = BagWriter(folder, [ms.PROFILE, ms.BOUNDARY_INPUT], compression="lz4",
                   custom_data={"pbetc/config": cfg.to_yaml(), "profile_every": "10"})
     for t, u in profiles[::10]:
-        w.write(ms.PROFILE.name, serialize_message(ms.encode_profile(t, u)), round(t * NS), round(t * NS))
+        w.write(PROFILE, serialize_message(ms.encode_profile(t, u)), round(t * NS), round(t * NS))
     for j, (t, U) in enumerate(events):
-        w.write(ms.BOUNDARY_INPUT.name, serialize_message(ms.encode_boundary_input(t, U, j)), round(t * NS) + 1, 0)
+        w.write(INPUT, serialize_message(ms.encode_boundary_input(t, U, j)), round(t * NS) + 1, 0)
     w.close()
     res = analyze_bag(folder)
     assert res["traces"]["V"] is None and res["barrier_respected"] is None and "every 10-th" in res["barrier_note"]

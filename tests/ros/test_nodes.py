@@ -66,7 +66,7 @@ def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, 
         assert watcher.latest["pbetc/trigger"]["level"] == ms.LEVEL_WARN
         assert trigger.alive()
         watcher.wait(lambda: len(inputs) >= 1, 10, "the t = 0 boundary input", [trigger])
-        assert all(t in (0.0, 0.001, 0.002, 0.003, 0.004) for t, _, _ in inputs)
+        assert all(inp.t in (0.0, 0.001, 0.002, 0.003, 0.004) for inp in inputs)
     finally:
         watcher.close()
         code = trigger.stop()
