@@ -11,14 +11,14 @@ from typing import Any
 
 from .codec import (
     BOUNDARY_FRAME,
-    MAX_EXACT_INTEGER,
-    BoundaryInput,
     LEVEL_ERROR,
     LEVEL_OK,
     LEVEL_STALE,
     LEVEL_WARN,
+    MAX_EXACT_INTEGER,
     PROFILE_ENCODING,
     PROFILE_FRAME,
+    BoundaryInput,
     DecodeError,
     RateLimitedWarner,
     StreamChecker,

@@ -93,7 +93,8 @@ def test_pbetc_topics_are_relative_so_namespaces_work():
     assert [t.name.startswith("/") for t in ms.ALL_TOPICS] == [False, False, False, True, True]
     assert ms.resolved(ms.PROFILE) == "/pbetc/profile" and ms.resolved(ms.PROFILE, "/line_a") == "/line_a/pbetc/profile"
     assert ms.resolved(ms.CLOCK, "/line_a") == "/clock"
-    assert ms.topic_of("/line_b/pbetc/applied_input") is ms.APPLIED_INPUT and ms.topic_of("/pbetc/profile") is ms.PROFILE
+    assert ms.topic_of("/line_b/pbetc/applied_input") is ms.APPLIED_INPUT
+    assert ms.topic_of("/pbetc/profile") is ms.PROFILE
     assert ms.topic_of("/diagnostics") is ms.DIAGNOSTICS and ms.topic_of("/other") is None
     assert ms.topic_of("/pbetc/profile_raw") is None
 
