@@ -1,6 +1,7 @@
 """The shape every pbetc node shares: parameters, the scenario, status on /diagnostics, summary at shutdown."""
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Mapping
 from typing import Any
@@ -81,16 +82,20 @@ class PbetcNode(Node):
 
 
 class ProfileStream:
-    """Intake of ``/pbetc/profile``: decode, reject and count malformed samples (with a
-    rate-limited warning), count gaps in the stamps (multiples of the sensor period) as lost."""
+    """Intake of ``pbetc/profile``: decode, reject and count malformed samples (with a
+    rate-limited warning), count gaps in the stamps (multiples of the sensor period) as lost
+    and as gaps (count, longest), and note when the last sample arrived (silence of the plant)."""
 
     def __init__(self, nodes: int, period: float, warn: ms.RateLimitedWarner) -> None:
         self.nodes, self.period, self.warn = nodes, period, warn
         self.checker = ms.StreamChecker(strict=True)
-        self.samples = self.lost = 0
+        self.samples = self.lost = self.gaps = 0
+        self.longest_gap = 0.0  # simulation seconds between two received samples, beyond one period
+        self.last_gap = 0.0  # the gap before the sample just accepted (0: none)
         self.last_index = -1
         self.first_t: float | None = None
         self.last_t: float | None = None
+        self.last_arrival = time.monotonic()
 
     def accept(self, msg: Any) -> tuple[float, Any] | None:
         """(t, u) of a good sample, None for a rejected one."""
@@ -100,14 +105,23 @@ class ProfileStream:
             return None
         t = got[0]
         index = int(round(t / self.period))
+        self.last_gap = 0.0
         if self.last_index >= 0 and index > self.last_index + 1:
             self.lost += index - self.last_index - 1
+            self.gaps += 1
+            self.last_gap = (index - self.last_index) * self.period
+            self.longest_gap = max(self.longest_gap, self.last_gap)
         self.last_index = index
         self.samples += 1
         if self.first_t is None:
             self.first_t = t
         self.last_t = t
+        self.last_arrival = time.monotonic()
         return got
+
+    def silent_for(self) -> float:
+        """Wall seconds since the last accepted sample (or since the intake was created)."""
+        return time.monotonic() - self.last_arrival
 
     @property
     def rejected(self) -> int:
