@@ -114,7 +114,8 @@ class Lab:
         self.stats_path = Path(stats_path) if stats_path is not None else None
         self.start_timeout, self.stop_timeout = start_timeout, stop_timeout
         self.handle_signals = handle_signals
-        self.lab_id = f"{os.getpid()}-{secrets.token_hex(3)}"
+        self._owner_pid = os.getpid()
+        self.lab_id = f"{self._owner_pid}-{secrets.token_hex(3)}"
         self.dir = reaper.lab_dir(self.lab_id)
         self._addresses = {h: host_address(i) for i, h in enumerate(hosts)}
         self._record: dict[str, Any] = {}
@@ -140,6 +141,16 @@ class Lab:
         """``argv`` wrapped to run inside ``host``, for callers that start processes themselves
         (processes started so are also removed at teardown)."""
         return netns.enter_argv(self.netns(host), list(argv))
+
+    @property
+    def switch_pid(self) -> int | None:
+        """Process id of the switch (None before start)."""
+        return self._switch.pid if self._switch is not None else None
+
+    def netns_inodes(self) -> list[int]:
+        """Inodes of the hosts' namespaces: ``netns.holders(lab.netns_inodes())`` lists every
+        process still inside or holding one (empty after teardown)."""
+        return list(self._record.get("inodes", []))
 
     def _check_host(self, host: str) -> str:
         if host not in self._addresses:
@@ -292,8 +303,8 @@ class Lab:
     def close(self) -> dict[str, Any] | None:
         """Stop every process in the hosts and the switch, remove the namespaces; idempotent.
         Returns the final stats (also in ``final_stats``)."""
-        if self._state in ("new", "closing", "closed"):
-            return self.final_stats
+        if self._state in ("new", "closing", "closed") or os.getpid() != self._owner_pid:
+            return self.final_stats  # (a forked child of the owner never tears the lab down)
         self._state = "closing"
         try:
             self._stop_processes()
@@ -357,6 +368,12 @@ class Lab:
         self._prev_handlers.clear()
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        if os.getpid() != self._owner_pid:
+            # a forked child (pyroute2 helpers, multiprocessing) inherited the handler: act as if
+            # it were not there
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
         if self._state != "running":
             return  # a teardown is under way; it is bounded, let it finish
         prev = self._prev_handlers.get(signum, signal.SIG_DFL)

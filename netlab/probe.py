@@ -240,7 +240,8 @@ class Receiver:
     def __init__(self, lab: _LabLike, host: str, port: int = 9000, workdir: str | Path | None = None,
                  max_time: float = 120.0) -> None:
         self.lab, self.host, self.port, self.max_time = lab, host, port, max_time
-        self.workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="netlab-probe-"))
+        self._tmp = tempfile.TemporaryDirectory(prefix="netlab-recv-") if workdir is None else None
+        self.workdir = Path(workdir if workdir is not None else self._tmp.name)  # type: ignore[union-attr]
         self.out = self.workdir / f"rx-{host}-{port}.bin"
         self.proc: subprocess.Popen[bytes] | None = None
 
@@ -262,7 +263,10 @@ class Receiver:
         self.proc.stdin.write(f"stop {expected}\n".encode())
         self.proc.stdin.flush()
         out, _ = self.proc.communicate(timeout=timeout)
-        return Received.load(self.out, json.loads(out.decode().strip().splitlines()[-1]))
+        got = Received.load(self.out, json.loads(out.decode().strip().splitlines()[-1]))
+        if self._tmp is not None:
+            self._tmp.cleanup()
+        return got
 
     def __enter__(self) -> Receiver:
         return self.start()
@@ -271,28 +275,53 @@ class Receiver:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+
+class Sender:
+    """``send`` running in a lab host: ``start()`` launches it, ``wait()`` returns its summary
+    (with ``send_ns``, every datagram's send time or -1, if ``log``)."""
+
+    def __init__(self, lab: _LabLike, host: str, to: tuple[str, int], count: int, rate: float,
+                 size: int = 200, log: bool = False) -> None:
+        self.lab, self.host, self.to, self.count, self.rate, self.size = lab, host, to, count, rate, size
+        self._tmp = tempfile.TemporaryDirectory(prefix="netlab-send-") if log else None
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> Sender:
+        argv = [sys.executable, "-m", "netlab.probe", "send", "--to", f"{self.to[0]}:{self.to[1]}",
+                "--count", str(self.count), "--rate", str(self.rate), "--size", str(self.size)]
+        if self._tmp is not None:
+            argv += ["--log", f"{self._tmp.name}/tx.bin"]
+        self.proc = self.lab.popen(self.host, argv, env=python_env(), stdout=subprocess.PIPE)
+        return self
+
+    def wait(self, timeout: float | None = None) -> dict[str, Any]:
+        assert self.proc is not None
+        limit = timeout if timeout is not None else 30.0 + 2.0 * self.count / self.rate
+        try:
+            out, _ = self.proc.communicate(timeout=limit)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise RuntimeError(f"probe sender in {self.host} did not finish within {limit:g} s") from None
+        if self.proc.returncode != 0:
+            raise RuntimeError(f"probe sender in {self.host} exited with {self.proc.returncode}")
+        summary: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
+        if self._tmp is not None:
+            a = array("q")
+            with open(f"{self._tmp.name}/tx.bin", "rb") as f:
+                a.frombytes(f.read())
+            summary["send_ns"] = list(a)
+            self._tmp.cleanup()
+        return summary
 
 
 def send(lab: _LabLike, host: str, to: tuple[str, int], count: int, rate: float, size: int = 200,
          log: bool = False, timeout: float | None = None) -> dict[str, Any]:
-    """Run ``send`` in ``host`` to completion; returns its summary (with ``send_ns``, the send
-    time of every datagram or -1, if ``log``)."""
-    with tempfile.TemporaryDirectory(prefix="netlab-send-") as tmp:
-        argv = [sys.executable, "-m", "netlab.probe", "send", "--to", f"{to[0]}:{to[1]}", "--count",
-                str(count), "--rate", str(rate), "--size", str(size)]
-        if log:
-            argv += ["--log", f"{tmp}/tx.bin"]
-        proc = lab.popen(host, argv, env=python_env(), stdout=subprocess.PIPE)
-        out, _ = proc.communicate(timeout=timeout if timeout is not None else 30.0 + 2.0 * count / rate)
-        if proc.returncode != 0:
-            raise RuntimeError(f"probe sender in {host} exited with {proc.returncode}")
-        summary: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
-        if log:
-            a = array("q")
-            with open(f"{tmp}/tx.bin", "rb") as f:
-                a.frombytes(f.read())
-            summary["send_ns"] = list(a)
-        return summary
+    """Run ``send`` in ``host`` to completion; returns its summary (see ``Sender``)."""
+    return Sender(lab, host, to, count, rate, size, log).start().wait(timeout)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,183 @@
+"""Lab set-up and tear-down on real namespaces: host configuration, and nothing left behind on
+any exit path (normal end, exception, failed start, SIGINT/SIGTERM/SIGKILL of the owner).
+
+"Nothing left" means: no namespace named after the lab, no record directory, no process inside
+or holding one of the lab's namespaces (so the namespaces and their TUN devices are freed by the
+kernel), and neither the switch nor any process started in the hosts alive.
+"""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from netlab import Lab, LabError, NetworkSpec, SpecError, netns
+from netlab.probe import Receiver, send
+from netlab.reaper import RUN_DIR, reap
+
+pytestmark = pytest.mark.usefixtures("lab_ok")
+HOSTS = ["plant", "controller", "monitor"]
+SLEEP = [sys.executable, "-c", "import time; time.sleep(120)"]
+OWNER = Path(__file__).with_name("lab_owner.py")
+
+
+def describe(lab, kids=()):
+    return {"lab_id": lab.lab_id, "inodes": lab.netns_inodes(), "switch_pid": lab.switch_pid,
+            "children": [k.pid for k in kids]}
+
+
+def leftovers(info):
+    out = []
+    names = netns.listed(f"netlab-{info['lab_id']}-")
+    if names:
+        out.append(f"namespaces {names}")
+    if (RUN_DIR / info["lab_id"]).exists():
+        out.append("record directory")
+    holders = netns.holders(info["inodes"])
+    if holders:
+        out.append(f"processes in or holding the namespaces: {holders}")
+    alive = [p for p in [info["switch_pid"], *info["children"]] if p and netns.alive(p)]
+    if alive:
+        out.append(f"processes alive: {alive}")
+    return out
+
+
+def start_owner(mode):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(OWNER.parents[2]), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, str(OWNER), mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=env, start_new_session=True)
+    line = proc.stdout.readline()
+    if not line:
+        proc.kill()
+        pytest.fail(f"lab owner ({mode}) did not start: {proc.communicate(timeout=10)[1].decode()[-800:]}")
+    info = json.loads(line)
+    if mode == "wait":  # (the other modes are already tearing down)
+        assert len(netns.listed(f"netlab-{info['lab_id']}-")) == 3
+        assert netns.alive(info["switch_pid"]) and all(netns.alive(p) for p in info["children"])
+    return proc, info
+
+
+def test_hosts_have_mtu_1500_no_default_route_and_traffic_crosses_the_switch():
+    from pyroute2 import IPRoute
+
+    with Lab(HOSTS) as lab:
+        assert len({lab.address(h) for h in HOSTS}) == 3
+        for h in HOSTS:
+            assert lab.address(h).startswith("198.18.") or lab.address(h).startswith("198.19.")
+            with IPRoute(netns=lab.netns(h)) as ipr:
+                mtus = {link.get("ifname"): link.get("mtu") for link in ipr.get_links()}
+                assert mtus == {"lo": 1500, "lab0": 1500}, mtus
+                for family in (socket.AF_INET, socket.AF_INET6):
+                    defaults = [r for r in ipr.get_routes(family=family, table=0) if r["dst_len"] == 0
+                                and r.get("table") != 255]
+                    assert defaults == [], f"{h} has a default route: {defaults}"
+                main = [(r.get("dst"), r["dst_len"]) for r in ipr.get_routes(family=socket.AF_INET, table=254)]
+                assert main == [("198.18.0.0", 15)], main
+        with Receiver(lab, "controller", 9000) as rx:
+            sent = send(lab, "plant", (lab.address("controller"), 9000), count=200, rate=1000, size=1760)
+            link = lab.drain()["links"]["plant>controller"]
+            got = rx.stop(link["delivered"]["udp"])
+        assert sent["sent"] == 200 and len(got.seq) == 200
+        assert link["offered"]["udp"] == link["delivered"]["udp"] == 200
+        assert link["offered"]["fragments"] == 400  # 1760 bytes at MTU 1500: two fragments each
+        others = {k: v for k, v in lab.stats()["links"].items() if k != "plant>controller"}
+        assert all(v["offered"]["udp"] == 0 for v in others.values()), others
+        info = describe(lab)
+    assert lab.final_stats["links"]["plant>controller"]["delivered"]["udp"] == 200
+    assert leftovers(info) == []
+
+
+def test_normal_end_and_exception_leave_nothing():
+    with Lab(HOSTS) as lab:
+        kids = [lab.popen(h, SLEEP) for h in HOSTS]
+        kids.append(lab.popen("plant", ["sh", "-c", "sleep 120 & wait"]))
+        info = describe(lab, kids)
+        assert netns.holders(info["inodes"])
+    assert leftovers(info) == []
+    assert all(k.returncode is not None for k in kids)
+
+    with pytest.raises(RuntimeError, match="boom"):
+        with Lab(HOSTS) as lab:
+            kids = [lab.popen(h, SLEEP) for h in HOSTS]
+            info = describe(lab, kids)
+            raise RuntimeError("boom")
+    assert leftovers(info) == []
+
+
+def test_process_that_fails_to_start_leaves_nothing():
+    with pytest.raises(FileNotFoundError, match="no-such-program"):
+        with Lab(HOSTS) as lab:
+            kids = [lab.popen("plant", SLEEP)]
+            info = describe(lab, kids)
+            lab.popen("controller", ["no-such-program-netlab"])
+    assert leftovers(info) == []
+
+
+@pytest.mark.parametrize("mode, sig, code", [("wait", signal.SIGINT, 130), ("wait", signal.SIGTERM, -signal.SIGTERM),
+                                             ("raise", None, 1), ("crash", None, 1)])
+def test_owner_process_exit_paths_leave_nothing(mode, sig, code):
+    proc, info = start_owner(mode)
+    if sig is not None:
+        proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == code, err.decode()[-800:]
+    if mode == "crash":
+        assert b"node failed to start: exit 3" in err
+    assert leftovers(info) == []
+
+
+def test_sigkilled_owner_is_cleaned_up_by_its_switch():
+    proc, info = start_owner("wait")
+    proc.kill()
+    proc.wait(timeout=10)
+    assert netns.wait_gone([info["switch_pid"]], 20.0) == [], "the switch outlived its owner"
+    assert leftovers(info) == []
+
+
+def test_reaper_removes_the_lab_of_a_sigkilled_owner_and_switch():
+    proc, info = start_owner("wait")
+    os.kill(info["switch_pid"], signal.SIGKILL)
+    proc.kill()
+    proc.wait(timeout=10)
+    assert netns.wait_gone([info["switch_pid"]], 10.0) == []
+    assert leftovers(info), "nothing was left to reap: the test would prove nothing"
+    assert info["lab_id"] in reap()
+    assert leftovers(info) == []
+
+
+def test_two_labs_at_once_do_not_collide():
+    with Lab(HOSTS) as a, Lab(HOSTS) as b:
+        assert a.lab_id != b.lab_id
+        assert set(map(a.netns, HOSTS)).isdisjoint(map(b.netns, HOSTS))
+        assert a.address("controller") == b.address("controller")  # same plan, separate networks
+        with Receiver(a, "controller", 9000) as rx:
+            send(a, "plant", (a.address("controller"), 9000), count=100, rate=1000)
+            got = rx.stop(a.drain()["links"]["plant>controller"]["delivered"]["udp"])
+        assert len(got.seq) == 100
+        assert b.stats()["links"]["plant>controller"]["offered"]["packets"] == 0
+        infos = [describe(a), describe(b)]
+    assert [leftovers(i) for i in infos] == [[], []]
+
+
+def test_bad_names_and_handlers_restored():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(LabError, match="unique"):
+        Lab(["plant", "plant"])
+    with pytest.raises(LabError, match="host name"):
+        Lab(["Plant"])
+    with pytest.raises(SpecError, match="unknown host 'nobody'"):
+        Lab(HOSTS, NetworkSpec.parse(["plant>nobody:loss=1%"]))
+    with Lab(HOSTS) as lab:
+        assert signal.getsignal(signal.SIGINT) != before[0]
+        with pytest.raises(LabError, match="unknown host 'nobody'"):
+            lab.popen("nobody", SLEEP)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    with pytest.raises(LabError, match="not running"):
+        lab.popen("plant", SLEEP)
