@@ -1,0 +1,137 @@
+"""Impairments measured end to end: real kernel UDP sockets in the hosts, payload timestamps
+(CLOCK_MONOTONIC, shared by the namespaces) for one-way delay, sequence numbers for loss and
+order. Receivers are stopped once they hold what the switch says it delivered (an event, not a
+sleep), and every check first rules out local drops (socket buffer, reassembly)."""
+import time
+
+import pytest
+
+from netlab import Lab, NetworkSpec
+from netlab.probe import Receiver, Sender, quantile, runs
+
+pytestmark = pytest.mark.usefixtures("lab_ok")
+HOSTS = ["plant", "controller", "monitor"]
+
+
+def flows(lab, specs):
+    """Run flows ``(src, dst, port, count, rate, size, log)`` at once; returns per flow
+    ``(sender summary, Received, link stats)``."""
+    rxs = [Receiver(lab, dst, port).start() for src, dst, port, *_ in specs]
+    try:
+        txs = [Sender(lab, src, (lab.address(dst), port), count, rate, size, log).start()
+               for src, dst, port, count, rate, size, log in specs]
+        sent = [tx.wait() for tx in txs]
+        stats = lab.drain()
+        out = []
+        for (src, dst, *_), rx, s in zip(specs, rxs, sent):
+            link = stats["links"][f"{src}>{dst}"]
+            got = rx.stop(link["delivered"]["udp"])
+            kernel = got.summary["kernel"]
+            assert kernel.get("Udp.RcvbufErrors", 0) == 0 and kernel.get("Ip.ReasmFails", 0) == 0, kernel
+            assert s["errors"] == 0 and len(got.seq) == link["delivered"]["udp"], (s, got.summary, link)
+            out.append((s, got, link))
+        return out
+    finally:
+        for rx in rxs:
+            rx.__exit__()
+
+
+def test_loss_5_percent_per_datagram_also_for_fragmented_datagrams():
+    net = NetworkSpec.parse(["plant>controller:loss=5%", "monitor>controller:loss=5%"], seed=7)
+    with Lab(HOSTS, net) as lab:
+        small, big = flows(lab, [("plant", "controller", 9000, 5000, 4000, 200, False),
+                                 ("monitor", "controller", 9001, 5000, 4000, 1760, False)])
+    for _, got, link in (small, big):
+        lost = len(got.lost(5000))
+        assert 0.035 <= lost / 5000 <= 0.065, f"measured loss {lost / 50:.2f}% for 5% configured"
+        assert link["dropped"]["loss"]["udp"] == lost
+    assert big[2]["offered"]["fragments"] == 10000
+    assert big[2]["dropped"]["loss"]["fragments"] == 2 * big[2]["dropped"]["loss"]["datagrams"]
+
+
+def test_delay_20ms_jitter_5ms_one_way_p50():
+    net = NetworkSpec.parse(["plant>controller:delay=20ms~5ms"], seed=3)
+    with Lab(HOSTS, net) as lab:
+        [(_, got, link)] = flows(lab, [("plant", "controller", 9000, 2000, 1000, 200, False)])
+    delays = got.delays_s()
+    assert len(delays) == 2000
+    p50, p99 = quantile(delays, 0.5), quantile(delays, 0.99)
+    assert abs(p50 - 0.020) < 0.002, f"one-way delay p50 {p50 * 1e3:.2f} ms for 20 ms configured"
+    assert 0.025 < p99 < 0.040, f"p99 {p99 * 1e3:.2f} ms (normal 20+-5 ms: 31.6 ms)"
+    assert abs(link["delay_s"]["p50"] - p50) < 0.001  # the switch's own account agrees
+
+
+def test_same_seed_same_drop_pattern_other_seed_another():
+    specs = ["plant>controller:loss=10%,delay=2ms~1ms"]
+    labs = [Lab(HOSTS, NetworkSpec.parse(specs, seed=s)) for s in (7, 7, 8)]
+    try:
+        for lab in labs:
+            lab.start()
+        rxs = [Receiver(lab, "controller", 9000).start() for lab in labs]
+        txs = [Sender(lab, "plant", (lab.address("controller"), 9000), 3000, 3000).start() for lab in labs]
+        assert all(tx.wait()["errors"] == 0 for tx in txs)
+        got = [rx.stop(lab.drain()["links"]["plant>controller"]["delivered"]["udp"]) for rx, lab in zip(rxs, labs)]
+    finally:
+        for lab in labs:
+            lab.close()
+    lost = [g.lost(3000) for g in got]
+    assert lost[0] == lost[1], "same seed, same datagrams, different drops"
+    assert lost[0] != lost[2], "different seeds gave the same drops"
+    assert 200 < len(lost[0]) < 400 and 200 < len(lost[2]) < 400
+
+
+def test_fifo_option_keeps_order_jitter_reorders():
+    net = NetworkSpec.parse(["plant>controller:delay=10ms~5ms,reorder=no", "monitor>controller:delay=10ms~5ms"],
+                            seed=1)
+    with Lab(HOSTS, net) as lab:
+        (_, fifo, _), (_, free, _) = flows(lab, [("plant", "controller", 9000, 1000, 1000, 200, False),
+                                                 ("monitor", "controller", 9001, 1000, 1000, 200, False)])
+    assert len(fifo.seq) == len(free.seq) == 1000
+    assert fifo.inversions() == 0
+    assert free.inversions() > 100, f"only {free.inversions()} reordered with 5 ms jitter at 1 ms spacing"
+
+
+def test_outage_drops_its_window_and_nothing_else_sim_and_wall_time():
+    # sim 2 s + 1 s at rtf 2 is wall [1.0 s, 1.5 s) after time zero; the wall one is [0.5 s, 1.0 s)
+    net = NetworkSpec.parse(["plant>controller:outage=2s+1s", "controller>plant:outage=wall:500ms+500ms"], seed=1)
+    with Lab(HOSTS, net) as lab:
+        t0_mono_ns = time.monotonic_ns()
+        lab.set_time_zero(at=time.time(), rtf=2.0)
+        results = flows(lab, [("plant", "controller", 9000, 2000, 1000, 200, True),
+                              ("controller", "plant", 9001, 2000, 1000, 200, True)])
+    guard = 0.020  # send-to-switch latency allowance at the window's edges
+    for (sent, got, link), (start, end) in zip(results, [(1.0, 1.5), (0.5, 1.0)]):
+        t = [(ns - t0_mono_ns) / 1e9 for ns in sent["send_ns"]]
+        lost = set(got.lost(2000))
+        inside = [i for i, ti in enumerate(t) if start + guard <= ti < end - guard]
+        outside = [i for i, ti in enumerate(t) if ti < start - guard or ti >= end + guard]
+        assert len(inside) > 300 and len(outside) > 1000
+        assert [i for i in inside if i not in lost] == [], "delivered during the outage"
+        assert [i for i in outside if i in lost] == [], "dropped outside the outage"
+        assert link["dropped"]["outage"]["udp"] == len(lost)
+        assert sum(v["udp"] for k, v in link["dropped"].items() if k != "outage") == 0
+
+
+def test_gilbert_elliott_bursts_have_the_configured_mean_length():
+    net = NetworkSpec.parse(["plant>controller:burst=25%/10ms"], seed=5)
+    n, rate = 10000, 2000
+    with Lab(HOSTS, net) as lab:
+        lab.set_time_zero()
+        [(sent, got, link)] = flows(lab, [("plant", "controller", 9000, n, rate, 200, True)])
+    t = sent["send_ns"]
+    bursts = runs(got.lost(n))
+    lengths = [(t[last] - t[first]) / 1e9 + 1.0 / rate for first, last in bursts]
+    mean = sum(lengths) / len(lengths)
+    assert len(bursts) > 60, f"only {len(bursts)} bursts in {n / rate:g} s"
+    assert 0.007 < mean < 0.013, f"mean burst {mean * 1e3:.2f} ms for 10 ms configured"
+    assert 0.15 < sum(b - a + 1 for a, b in bursts) / n < 0.35
+    assert link["dropped"]["burst"]["udp"] == len(got.lost(n))
+
+
+def test_full_loss_one_way_leaves_the_other_way_working():
+    net = NetworkSpec.parse(["plant>controller:loss=100%"], seed=1)
+    with Lab(HOSTS, net) as lab:
+        (_, there, l1), (_, back, l2) = flows(lab, [("plant", "controller", 9000, 300, 1000, 1760, False),
+                                                    ("controller", "plant", 9001, 300, 1000, 1760, False)])
+    assert len(there.seq) == 0 and l1["offered"]["udp"] == 300 and l1["dropped"]["loss"]["udp"] == 300
+    assert len(back.seq) == 300 and l2["delivered"]["udp"] == 300
