@@ -3,7 +3,8 @@
 Each host is a network namespace ``netlab-<lab id>-<host>`` (lab id = owner pid + 6 random hex
 digits, so concurrent labs never collide) with loopback up, one TUN device ``lab0`` holding the
 host's address from 198.18.0.0/15 (host i gets 198.18.0.<i+1>), MTU 1500 on every interface
-including loopback, and no route but the lab subnet's (so nothing can leave the lab: no default
+including loopback, a transmit queue of ``TXQUEUELEN`` packets (so a few ms in which the switch
+is not scheduled become delay, not loss the spec did not ask for), and no route but the lab subnet's (so nothing can leave the lab: no default
 route, no multicast route). The switch (``netlab.switch``) joins the TUN devices.
 
     from netlab import Lab, NetworkSpec
@@ -52,6 +53,7 @@ from netlab.switch import SwitchControl
 SUBNET = ipaddress.IPv4Network("198.18.0.0/15")
 IFNAME = "lab0"
 MTU = 1500
+TXQUEUELEN = 5000  # packets a host's TUN device holds while the switch is not reading (TUN default: 500)
 _HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
@@ -206,7 +208,7 @@ class Lab:
                 ipr.link("set", index=lo, mtu=MTU, state="up")
                 ipr.link("add", ifname=IFNAME, kind="tuntap", mode="tun")
                 idx = ipr.link_lookup(ifname=IFNAME)[0]
-                ipr.link("set", index=idx, mtu=MTU)
+                ipr.link("set", index=idx, mtu=MTU, txqlen=TXQUEUELEN)
                 # no IPv6 link-local address, so no IPv6 chatter on the lab link
                 ipr.link("set", index=idx, IFLA_AF_SPEC={"attrs": [["AF_INET6", {"attrs": [
                     ["IFLA_INET6_ADDR_GEN_MODE", 1]]}]]})  # IN6_ADDR_GEN_MODE_NONE

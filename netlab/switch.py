@@ -15,7 +15,8 @@ enough to open ``/dev/net/tun``), prints ``ready`` on stdout, then loops:
 Decisions
   * **Fragments**: the impairments decide per IP datagram. The first fragment of a datagram seen
     (key: source host, IP id, addresses, protocol) draws the verdict; the other fragments get the
-    same verdict and delivery time (cached 5 s). So ``loss=5%`` drops 5 % of 1760-byte DDS
+    same verdict and delivery time (kept until all the datagram's bytes have passed, so a reused IP
+    id is a new datagram; incomplete ones are forgotten after 5 s). So ``loss=5%`` drops 5 % of 1760-byte DDS
     samples, not ~10 %, and a lost datagram never leaves half its fragments in the receiver's
     reassembly queue. (A real network that drops fragments independently loses about 2P of
     two-fragment datagrams; model that as ``loss`` 2P.)
@@ -98,6 +99,17 @@ def attach_tun(netns_path: str, ifname: str) -> int:
     return fd
 
 
+class _Fragments:
+    """The verdict shared by the fragments of one datagram, until all its bytes have passed."""
+
+    __slots__ = ("verdict", "expires", "seen", "total")
+
+    def __init__(self, verdict: Verdict, expires: float) -> None:
+        self.verdict, self.expires = verdict, expires
+        self.seen = 0
+        self.total: int | None = None
+
+
 class _Link:
     __slots__ = ("name", "impairment", "counters", "out_fd")
 
@@ -131,7 +143,7 @@ class Switch:
         self.unroutable = [{k: 0 for k in UNROUTABLE} for _ in hosts]
         self._heap: list[tuple[float, int, int, bytes, float, _Link, bool, bool, bool]] = []
         self._seq = 0
-        self._fragments: OrderedDict[tuple[int, bytes, bytes, int], tuple[Verdict, float]] = OrderedDict()
+        self._fragments: OrderedDict[tuple[int, bytes, bytes, int], _Fragments] = OrderedDict()
 
     # -- control ---------------------------------------------------------------------------
     def set_time_zero(self, wall: float | None = None, rtf: float | None = None) -> None:
@@ -172,18 +184,22 @@ class Switch:
             return
         link = self.links[src][j]
         assert link is not None
-        frag = ((pkt[6] << 8) | pkt[7]) & 0x3FFF
+        flags_offset = (pkt[6] << 8) | pkt[7]
+        frag = flags_offset & 0x3FFF
         udp = pkt[9] == 17
         if frag:
             key = (src, pkt[4:6], pkt[12:20], pkt[9])
-            cached = self._fragments.get(key)
-            if cached is None:
-                verdict = link.impairment.decide(now)
-                self._fragments[key] = (verdict, now + FRAGMENT_TTL)
-                first_of_datagram = True
-            else:
-                verdict = cached[0]
-                first_of_datagram = False
+            state = self._fragments.get(key)
+            first_of_datagram = state is None
+            if state is None:
+                state = self._fragments[key] = _Fragments(link.impairment.decide(now), now + FRAGMENT_TTL)
+            verdict = state.verdict
+            payload = size - (pkt[0] & 0x0F) * 4
+            state.seen += payload
+            if not flags_offset & 0x2000:  # the last fragment tells the datagram's length
+                state.total = (flags_offset & 0x1FFF) * 8 + payload
+            if state.total is not None and state.seen >= state.total:
+                del self._fragments[key]  # complete: the IP id may be reused from now on
         else:
             verdict = link.impairment.decide(now)
             first_of_datagram = True
@@ -221,8 +237,8 @@ class Switch:
     def prune_fragments(self, now: float) -> None:
         cache = self._fragments
         while cache:
-            key, (_, expires) = next(iter(cache.items()))
-            if expires > now:
+            key, state = next(iter(cache.items()))
+            if state.expires > now:
                 break
             del cache[key]
 
