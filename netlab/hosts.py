@@ -4,8 +4,9 @@ Each host is a network namespace ``netlab-<lab id>-<host>`` (lab id = owner pid 
 digits, so concurrent labs never collide) with loopback up, one TUN device ``lab0`` holding the
 host's address from 198.18.0.0/15 (host i gets 198.18.0.<i+1>), MTU 1500 on every interface
 including loopback, a transmit queue of ``TXQUEUELEN`` packets (so a few ms in which the switch
-is not scheduled become delay, not loss the spec did not ask for), and no route but the lab subnet's (so nothing can leave the lab: no default
-route, no multicast route). The switch (``netlab.switch``) joins the TUN devices.
+is not scheduled become delay, not loss the spec did not ask for), and no route but the lab
+subnet's (so nothing can leave the lab: no default route, no multicast route), and no IPv6
+link-local address (no IPv6 chatter). The switch (``netlab.switch``) joins the TUN devices.
 
     from netlab import Lab, NetworkSpec
 
@@ -188,7 +189,7 @@ class Lab:
         return self
 
     def _create_hosts(self) -> None:
-        from pyroute2 import IPRoute
+        from pyroute2 import IPRoute  # type: ignore[import-untyped]
 
         names = [self.netns(h) for h in self.hosts]
         self._record = {"lab_id": self.lab_id, "owner_pid": os.getpid(),

@@ -12,7 +12,7 @@ import signal
 import time
 from collections.abc import Collection, Sequence
 
-from pyroute2 import netns as pr_netns
+from pyroute2 import netns as pr_netns  # type: ignore[import-untyped]
 
 NETNS_DIR = os.path.realpath(pr_netns.NETNS_RUN_DIR)
 

@@ -28,8 +28,9 @@ Decisions
 
 Control: a unix stream socket, one JSON request line per connection, one JSON answer line:
 ``{"cmd": "stats"}``, ``{"cmd": "time_zero", "wall": <time.time() of the loop's t = 0, or null
-for now>, "rtf": <real-time factor>}``, ``{"cmd": "drain", "timeout": s}`` (answered with the stats once nothing is queued or unread,
-``"idle": false`` if the timeout came first), ``{"cmd": "stop"}``. On stop, SIGTERM or death of the
+for now>, "rtf": <real-time factor>}``, ``{"cmd": "drain", "timeout": s}`` (answered with the
+stats once nothing is queued or unread, ``"idle": false`` if the timeout came first),
+``{"cmd": "stop"}``. On stop, SIGTERM or death of the
 owner process, the switch writes the final stats to its stats file and exits; on owner death
 it also removes the lab's namespaces and processes (``netlab.reaper``).
 """
@@ -78,7 +79,7 @@ def attach_tun(netns_path: str, ifname: str) -> int:
     """Open the TUN device ``ifname`` that lives in the namespace ``netns_path``; returns a
     non-blocking fd carrying bare IP packets (IFF_NO_PI). The calling thread enters the
     namespace for the open (a TUN fd is bound to the namespace it was opened in) and returns."""
-    from pyroute2 import netns as pr_netns
+    from pyroute2 import netns as pr_netns  # type: ignore[import-untyped]
 
     home = os.open("/proc/self/ns/net", os.O_RDONLY)
     target = os.open(netns_path, os.O_RDONLY)

@@ -69,7 +69,7 @@ def run_fault_matrix() -> list[dict[str, Any]]:
 
 def tun_tx_dropped(lab: Lab, host: str) -> int:
     """Packets the host's TUN device dropped on send (its queue full: the switch fell behind)."""
-    from pyroute2 import IPRoute
+    from pyroute2 import IPRoute  # type: ignore[import-untyped]
 
     with IPRoute(netns=lab.netns(host)) as ipr:
         link = ipr.get_links(ifname="lab0")[0]
@@ -172,19 +172,22 @@ def table(ceil: list[dict[str, Any]], delays: list[dict[str, Any]]) -> str:
         ok = [r["rate_offered"] for r in ceil if r["size"] == size and not r["lost"]]
         top = max(ok) if ok else 0
         tested = max(r["rate_offered"] for r in ceil if r["size"] == size)
-        bound = "" if any(r["size"] == size and r["lost"] for r in ceil) else f" (no loss up to the ladder's top, {tested}/s)"
+        lossy = any(r["size"] == size and r["lost"] for r in ceil)
+        bound = "" if lossy else f" (no loss up to the ladder's top, {tested}/s)"
         lines.append(f"  highest zero-loss rate, {size} B: {top} datagrams/s{bound}")
         if size == LOOP_NEED["size"]:
-            lines.append(f"  loop need (p-cetc, 1 ms, rtf 1): ~{LOOP_NEED['datagrams_per_s']} datagrams/s "
-                         f"= ~{LOOP_NEED['fragments_per_s']} fragments/s -> headroom x{top / LOOP_NEED['datagrams_per_s']:.1f}")
+            need = LOOP_NEED["datagrams_per_s"]
+            lines.append(f"  loop need (p-cetc, 1 ms, rtf 1): ~{need} datagrams/s "
+                         f"= ~{LOOP_NEED['fragments_per_s']} fragments/s -> headroom x{top / need:.1f}")
     lines += ["", "Delay accuracy (normal truncated at 0; 3000 datagrams at 1000/s; ms)",
               "  configured: quantile of the distribution; drawn: of the delays the seeded model drew for these",
               "  datagrams; measured: one-way, payload timestamps; error: measured - drawn, per datagram",
               f"{'configured':>11} {'cfg p50':>8} {'drawn p50':>9} {'meas p50':>9} {'cfg p99':>8} {'drawn p99':>9} "
               f"{'meas p99':>9} {'err p50':>8} {'err p99':>8} {'err max':>8}"]
     for r in delays:
-        lines.append(f"{r['configured']:>11} {r['model_p50_ms']:>8.3f} {r['drawn_p50_ms']:>9.3f} {r['measured_p50_ms']:>9.3f} "
-                     f"{r['model_p99_ms']:>8.3f} {r['drawn_p99_ms']:>9.3f} {r['measured_p99_ms']:>9.3f} "
+        lines.append(f"{r['configured']:>11} {r['model_p50_ms']:>8.3f} {r['drawn_p50_ms']:>9.3f} "
+                     f"{r['measured_p50_ms']:>9.3f} {r['model_p99_ms']:>8.3f} {r['drawn_p99_ms']:>9.3f} "
+                     f"{r['measured_p99_ms']:>9.3f} "
                      f"{r['error_p50_ms']:>8.3f} {r['error_p99_ms']:>8.3f} {r['error_max_ms']:>8.3f}")
     lines += ["", "Fault matrix of the loop: not run yet (needs `pbetc demo --hosts`); cells: "
               + "; ".join(FAULT_MATRIX) + f" x {len(STRATEGIES)} strategies."]
