@@ -21,7 +21,7 @@ Everything a lab creates (namespaces, devices, the switch, processes started in 
 even ones started there by other means) is removed on every exit path: ``close()``, the end of a
 ``with`` block (normal or by exception), SIGINT/SIGTERM of the owning process (handlers installed
 while the lab is open turn them into a teardown, then hand the signal to the previous handler),
-interpreter exit (``atexit``), a failed start. After a SIGKILL of the owner the switch removes the
+interpreter exit (``atexit``), a failed start. (SIGHUP is handled like SIGTERM.) After a SIGKILL of the owner the switch removes the
 lab itself; if it was killed too, ``netlab.reaper.reap()`` (run by every ``Lab`` start, and by
 ``python -m netlab reap``) does.
 """
@@ -55,7 +55,7 @@ SUBNET = ipaddress.IPv4Network("198.18.0.0/15")
 IFNAME = "lab0"
 MTU = 1500
 TXQUEUELEN = 5000  # packets a host's TUN device holds while the switch is not reading (TUN default: 500)
-_HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def host_address(index: int) -> str:
@@ -123,6 +123,7 @@ class Lab:
         self._addresses = {h: host_address(i) for i, h in enumerate(hosts)}
         self._record: dict[str, Any] = {}
         self._switch: subprocess.Popen[bytes] | None = None
+        self._control = SwitchControl(self.dir / "control.sock")
         self._children: list[subprocess.Popen[Any]] = []
         self._prev_handlers: dict[int, Any] = {}
         self._state = "new"  # new -> running -> closing -> closed
@@ -246,7 +247,6 @@ class Lab:
         out.close()
         if line.strip() != b"ready":
             raise LabError(f"the switch said {line!r} instead of ready{self._switch_log()}")
-        self._control = SwitchControl(self.dir / "control.sock")
 
     def _switch_log(self) -> str:
         try:
@@ -279,12 +279,21 @@ class Lab:
             if self.final_stats is None:
                 raise LabError(f"lab {self.lab_id} is not running and has no final stats")
             return self.final_stats
-        return self._control.stats()
+        stats: dict[str, Any] = self._request("stats")["stats"]
+        return stats
+
+    def _request(self, cmd: str, **args: Any) -> dict[str, Any]:
+        try:
+            return self._control.request(cmd, **args)
+        except (OSError, ValueError, RuntimeError) as e:
+            code = self._switch.poll() if self._switch is not None else None
+            state = f"exited with code {code}" if code is not None else "running"
+            raise LabError(f"the switch ({state}) did not answer {cmd!r}: {e}{self._switch_log()}") from e
 
     def drain(self, timeout: float = 5.0) -> dict[str, Any]:
         """Wait until the switch has nothing queued and nothing unread; returns the stats then."""
         self._require_running()
-        reply = self._control.request("drain", timeout=timeout)
+        reply = self._request("drain", timeout=timeout)
         if not reply.get("idle"):
             raise LabError(f"the switch still had packets in flight after {timeout:g} s")
         stats: dict[str, Any] = reply["stats"]
@@ -296,7 +305,7 @@ class Lab:
         self._require_running()
         if rtf is not None and not rtf > 0:
             raise LabError(f"real-time factor {rtf!r}: must be positive")
-        self._control.set_time_zero(at, rtf)
+        self._request("time_zero", wall=at, rtf=rtf)
 
     def _require_running(self) -> None:
         if self._state != "running":
@@ -339,7 +348,7 @@ class Lab:
         if sw.poll() is None:
             try:
                 self._control.stop()
-            except (OSError, RuntimeError, ValueError, AttributeError):
+            except (OSError, RuntimeError, ValueError):
                 sw.terminate()
             try:
                 sw.wait(timeout=5.0)

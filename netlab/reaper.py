@@ -100,6 +100,10 @@ def destroy(lab_id: str, record: dict[str, Any] | None = None, grace: float = 0.
     for name in names:
         netns.remove(name)
     shutil.rmtree(lab_dir(lab_id), ignore_errors=True)
+    try:
+        RUN_DIR.rmdir()  # only if no other lab has a record
+    except OSError:
+        pass
 
 
 def reap(only: str | None = None, include_live: bool = False) -> list[str]:

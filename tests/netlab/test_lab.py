@@ -7,6 +7,7 @@ kernel), and neither the switch nor any process started in the hosts alive.
 """
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -118,7 +119,8 @@ def test_process_that_fails_to_start_leaves_nothing():
 
 
 @pytest.mark.parametrize("mode, sig, code", [("wait", signal.SIGINT, 130), ("wait", signal.SIGTERM, -signal.SIGTERM),
-                                             ("raise", None, 1), ("crash", None, 1)])
+                                             ("wait", signal.SIGHUP, -signal.SIGHUP), ("raise", None, 1),
+                                             ("crash", None, 1)])
 def test_owner_process_exit_paths_leave_nothing(mode, sig, code):
     proc, info = start_owner(mode)
     if sig is not None:
@@ -181,3 +183,16 @@ def test_bad_names_and_handlers_restored():
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     with pytest.raises(LabError, match="not running"):
         lab.popen("plant", SLEEP)
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs setpriv (util-linux) to drop capabilities")
+def test_without_namespace_rights_a_one_line_error():
+    drop = ["setpriv", "--bounding-set", "-all", "--inh-caps", "-all", sys.executable]
+    env = dict(os.environ, PYTHONPATH=str(OWNER.parents[2]))
+    check = subprocess.run([*drop, "-m", "netlab", "check"], capture_output=True, text=True, env=env, timeout=60)
+    assert check.returncode == 1
+    assert check.stderr.count("\n") == 1 and "cannot create a network namespace" in check.stderr, check.stderr
+    code = ("from netlab import Lab, LabUnavailable\n"
+            "try:\n    Lab(['a', 'b']).start()\nexcept LabUnavailable as e:\n    print('unavailable:', e)")
+    run = subprocess.run([*drop, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert run.stdout.startswith("unavailable: the network lab cannot create"), run.stdout + run.stderr
