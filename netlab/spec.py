@@ -60,6 +60,7 @@ Loss applies to datagrams, not IP fragments: all fragments of one IP datagram sh
 """
 from __future__ import annotations
 
+import argparse
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -243,6 +244,19 @@ class NetworkSpec:
         if hosts is not None:
             net.check_hosts(hosts)
         return net
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--link SRC>DST:KEY=VALUE,...`` (repeatable) and ``--seed N`` to a command line."""
+    parser.add_argument("--link", action="append", default=[], metavar="SRC>DST:KEY=VALUE,...",
+                        help="impair one direction of a host pair, e.g. 'plant>controller:loss=5%%,delay=10ms~3ms' "
+                             "(keys: loss, burst, burst_loss, delay, dist, reorder, outage); repeatable")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every impairment's random streams")
+
+
+def from_arguments(args: argparse.Namespace, hosts: Iterable[str] | None = None) -> NetworkSpec:
+    """The spec given by ``add_arguments``' options (raises ``SpecError`` naming the problem)."""
+    return NetworkSpec.parse(list(args.link), seed=args.seed, hosts=hosts)
 
 
 def parse_link(text: str) -> LinkSpec:

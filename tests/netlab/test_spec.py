@@ -96,3 +96,18 @@ def test_spec_error_is_a_value_error_with_one_line():
 
 def test_ideal_link_formats_empty():
     assert LinkSpec("a", "b").format() == "a>b:" and parse_link("a>b:") == LinkSpec("a", "b")
+
+
+def test_command_line_options():
+    import argparse
+
+    from netlab.spec import add_arguments, from_arguments
+
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    args = ap.parse_args(["--link", "plant>controller:loss=5%", "--link", "controller>plant:delay=5ms", "--seed", "7"])
+    net = from_arguments(args, hosts=HOSTS)
+    assert net == NetworkSpec.parse(["plant>controller:loss=5%", "controller>plant:delay=5ms"], seed=7)
+    assert from_arguments(ap.parse_args([])) == NetworkSpec()
+    assert net.format_args() == ["--seed", "7", "--link", "plant>controller:loss=5%",
+                                 "--link", "controller>plant:delay=5ms"]
