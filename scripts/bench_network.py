@@ -167,7 +167,8 @@ def table(ceil: list[dict[str, Any]], delays: list[dict[str, Any]]) -> str:
         lines.append(f"{r['size']:>6} {r['rate_offered']:>10} {r['rate_sent']:>8} {r['lost']:>6} {where:>22} "
                      f"{r['fragments_per_s']:>7} {r['switch_cpu_per_wall_s']:>14.2f} "
                      f"{r['switch_latency_p50_ms']:>10.3f} {r['switch_latency_p99_ms']:>10.3f}")
-    lines.append("  (where = lost before the switch / in the switch / at the receiver)")
+    lines.append("  (where = lost before the switch / in the switch / at the receiver; a datagram that lost one"
+                 " fragment before the switch counts at the receiver, which cannot reassemble it)")
     for size in SIZES:
         ok = [r["rate_offered"] for r in ceil if r["size"] == size and not r["lost"]]
         top = max(ok) if ok else 0
