@@ -19,10 +19,10 @@ link-local address (no IPv6 chatter). The switch (``netlab.switch``) joins the T
 
 Everything a lab creates (namespaces, devices, the switch, processes started in the hosts,
 even ones started there by other means) is removed on every exit path: ``close()``, the end of a
-``with`` block (normal or by exception), SIGINT/SIGTERM of the owning process (handlers installed
-while the lab is open turn them into a teardown, then hand the signal to the previous handler),
-interpreter exit (``atexit``), a failed start. (SIGHUP is handled like SIGTERM.) After a SIGKILL of the owner the switch removes the
-lab itself; if it was killed too, ``netlab.reaper.reap()`` (run by every ``Lab`` start, and by
+``with`` block (normal or by exception), SIGINT/SIGTERM/SIGHUP of the owning process (handlers
+installed while the lab is open turn them into a teardown, then hand the signal to the previous
+handler), interpreter exit (``atexit``), a failed start. After a SIGKILL of the owner the switch
+removes the lab itself; if it was killed too, ``netlab.reaper.reap()`` (run by every ``Lab`` start, and by
 ``python -m netlab reap``) does.
 """
 from __future__ import annotations
