@@ -335,6 +335,7 @@ class Lab:
             left = netns.wait_gone(victims, self.stop_timeout)
             netns.kill(left, signal.SIGKILL)
             netns.wait_gone(left, 5.0)
+        netns.kill_all_in(inodes)  # children forked while we were killing their parents
         for proc in self._children:
             try:
                 proc.wait(timeout=5.0)

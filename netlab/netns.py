@@ -138,3 +138,17 @@ def wait_gone(pids: Collection[int], timeout: float) -> list[int]:
     finally:
         for fd in fds:
             os.close(fd)
+
+
+def kill_all_in(inodes: Collection[int], exclude: Collection[int] = (), rounds: int = 20) -> list[int]:
+    """SIGKILL every process inside ``inodes`` until none is left: one /proc scan is not atomic
+    with a fork under way, so scan again until a scan finds nobody (at most ``rounds`` times).
+    Returns the pids still there at the end (empty on success)."""
+    left: list[int] = []
+    for _ in range(rounds):
+        left = [p for p in pids_in(inodes) if p not in exclude]
+        if not left:
+            return []
+        kill(left, signal.SIGKILL)
+        wait_gone(left, 2.0)
+    return left

@@ -97,6 +97,7 @@ def destroy(lab_id: str, record: dict[str, Any] | None = None, grace: float = 0.
         victims = netns.wait_gone(victims, grace)
     netns.kill(victims, signal.SIGKILL)
     netns.wait_gone(victims, 5.0)
+    netns.kill_all_in(inodes, exclude=(me,))  # and whatever was being forked meanwhile
     for name in names:
         netns.remove(name)
     shutil.rmtree(lab_dir(lab_id), ignore_errors=True)
