@@ -16,9 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from netlab import Lab, LabError, NetworkSpec, SpecError, netns
-from netlab.probe import Receiver, send
-from netlab.reaper import RUN_DIR, reap
+pytest.importorskip("pyroute2", reason="the network lab needs pyroute2 (the ros extra)")
+
+from netlab import Lab, LabError, NetworkSpec, SpecError, netns  # noqa: E402
+from netlab.probe import Receiver, send  # noqa: E402
+from netlab.reaper import RUN_DIR, reap  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("lab_ok")
 HOSTS = ["plant", "controller", "monitor"]

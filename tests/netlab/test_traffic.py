@@ -6,8 +6,10 @@ import time
 
 import pytest
 
-from netlab import Lab, NetworkSpec
-from netlab.probe import Receiver, Sender, quantile, runs
+pytest.importorskip("pyroute2", reason="the network lab needs pyroute2 (the ros extra)")
+
+from netlab import Lab, NetworkSpec  # noqa: E402
+from netlab.probe import Receiver, Sender, quantile, runs  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("lab_ok")
 HOSTS = ["plant", "controller", "monitor"]
