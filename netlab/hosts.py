@@ -100,9 +100,9 @@ class Lab:
     def __init__(self, hosts: Sequence[str], network: NetworkSpec | None = None, *, rtf: float = 1.0,
                  stats_path: str | Path | None = None, start_timeout: float = 10.0,
                  stop_timeout: float = 3.0, handle_signals: bool = True) -> None:
-        hosts = list(hosts)
-        if isinstance(hosts, str) or not hosts:
+        if isinstance(hosts, str) or not list(hosts):
             raise LabError("a lab needs a list of at least one host name")
+        hosts = list(hosts)
         for h in hosts:
             if not isinstance(h, str) or not HOST_RE.match(h):
                 raise LabError(f"host name {h!r}: lower-case letter, then letters, digits or _, up to 20 characters")
