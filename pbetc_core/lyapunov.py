@@ -118,6 +118,18 @@ class PerformanceState:
         p = self.p
         return d**2 - p.gamma * m - (self.c / p.rho) * self.weight(W)
 
+    def gamma_ahead(self, d, m, W, h: float):
+        """(tildeGqwrefa) with period h: Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m
+        - (a c/rho) e^{-c h} W, at a sample with d, m, W.
+
+        By (ineq) (Proposition imptnt), if the input is held, (qptya) holds and 0 < h <= tau (hjgfs),
+        Gamma~ <= 0 at a sample guarantees Gamma <= 0 for the next h seconds: the PETC check, and the
+        bound the gap rules of :mod:`pbetc_core.actuation` use for a gap of length h.
+        """
+        p, c = self.p, self.c
+        return ((p.a + p.gamma * p.rho) * np.exp(p.a * h) * d**2 - p.gamma * p.rho * d**2
+                - p.gamma * p.a * m - (p.a * c / p.rho) * np.exp(-c * h) * self.weight(W))
+
     # -- state ----------------------------------------------------------------
     def start(self, s0: Samples) -> float:
         """First sample: V0 = V(0) (asf) with m(0) = m0; returns U_0 (an event at t = 0)."""
@@ -174,6 +186,25 @@ class PerformanceState:
         else:
             self.g_prev = (float(g[0][index]), float(g[1][index]))
 
+    def apply_input(self, U: float, s: Samples) -> None:
+        """The input becomes ``U`` at the (committed) last sample ``s`` (length 1), whatever int k u is there.
+
+        An update of the ideal loop sets U = int k u (so d = 0 just after it); across a network the plant
+        applies an input when it arrives, so the input that acts from a sample on can be an older or a
+        newer one: the forcing just after the sample uses d = U - int k u there.
+        """
+        self.U = float(U)
+        self.g_prev = tuple(float(v[0]) for v in self.forcing(s, self.U - s.ku))
+
+    def snapshot(self) -> tuple[float, float, float, float, tuple[float, float]]:
+        """The state after the last committed sample, for :meth:`restore` (re-integration after a late
+        acknowledgement)."""
+        return (self.t, self.m, self.W, self.U, tuple(self.g_prev))
+
+    def restore(self, snap: tuple[float, float, float, float, tuple[float, float]]) -> None:
+        self.t, self.m, self.W, self.U, g = snap
+        self.g_prev = tuple(g)
+
 
 class PerformanceTracker:
     """V, W and m along samples whose update instants are known (the monitor, offline bag analysis).
@@ -187,19 +218,42 @@ class PerformanceTracker:
         self.samples = 0
         self.event_times: list[float] = []
 
-    def observe(self, s: Samples, update: bool) -> tuple[float, float, float]:
-        """One sample (length-1 ``s``); the first sample is always an update (t = 0). Returns (V, W, m)."""
+    def observe(self, s: Samples, update: bool = False, applied: float | None = None) -> tuple[float, float, float]:
+        """One sample (length-1 ``s``). Returns (V, W, m) there.
+
+        ``update``: an ideal update at this sample (U = int k u, d = 0), as the simulator has it; the first
+        sample is always one (t = 0). ``applied``: instead, the input the plant applied from this sample on
+        (a networked loop, see :mod:`pbetc_core.actuation`); the first sample then starts the barrier with
+        that input held.
+        """
         st = self.state
         if self.samples == 0:
             st.start(s)
-            update = True
+            update = applied is None
         else:
             _, m, W, g = st.advance(s)
-            st.commit(s, 0, m, W, g, update=update)
+            st.commit(s, 0, m, W, g, update=update and applied is None)
+        if applied is not None:
+            st.apply_input(applied, s)
         self.samples += 1
-        if update:
+        if update and applied is None:
             self.event_times.append(float(s.t[0]))
         return float(st.lyapunov(s.nw2[0], st.m)), float(st.W), float(st.m)
+
+    def restart(self) -> None:
+        """Start a new barrier at the next sample (a new trigger epoch judges its barrier from its own V0)."""
+        self.samples = 0
+
+    def resume(self, s: Samples, m: float, barrier: float, U: float) -> None:
+        """Join a running loop at sample ``s`` (length 1) from what its trigger reports there: m, the barrier
+        e^{-b* t} V0 (hhf) and the input held; later samples continue from this state."""
+        st = self.state
+        t = float(s.t[0])
+        st.t, st.m = t, float(m)
+        st.V0 = float(barrier) * float(np.exp(st.p.b_star * t))
+        st.W = float(st.residual(t, s.nw2[0], st.m))
+        st.apply_input(U, s)
+        self.samples += 1
 
     def observe_all(self, s: Samples, update: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many samples at once; ``update[i]``: an input update at sample i. Returns V, W, m arrays.

@@ -92,6 +92,18 @@ class EventTrigger:
     def _on_event(self, s: Samples, index: int) -> None:
         """Hook run after an update at ``s[index]``."""
 
+    def force(self, s: Samples) -> BlockResult:
+        """An update at the first sample of ``s`` whatever Gamma is there (the gap rules of
+        :mod:`pbetc_core.actuation`: a guarantee that lapsed in a gap is restored by an update)."""
+        st = self.state
+        first = s[0]
+        d, m, W, g = st.advance(first)
+        gamma = st.gamma_continuous(d, m, W)
+        st.commit(first, 0, m, W, g, update=True)
+        self.events.append((st.t, st.U))
+        self._on_event(first, 0)
+        return BlockResult(1, True, d, m, W, gamma)
+
     def process(self, s: Samples) -> BlockResult:
         """Consume ``s`` up to and including its first event (or all of it)."""
         st = self.state
@@ -141,10 +153,8 @@ class PerformanceBarrierPETC(EventTrigger):
         return self.design.h
 
     def gamma_periodic(self, d: np.ndarray, m: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """(tildeGqwrefa)."""
-        p, c = self.design, self.c
-        return ((p.a + p.gamma * p.rho) * math.exp(p.a * p.h) * d**2 - p.gamma * p.rho * d**2
-                - p.gamma * p.a * m - (p.a * c / p.rho) * math.exp(-c * p.h) * self.state.weight(W))
+        """(tildeGqwrefa) with the design's h."""
+        return self.state.gamma_ahead(d, m, W, self.design.h)
 
     def is_check_instant(self, t: np.ndarray) -> np.ndarray:
         """t = n h (petwq), to within 1e-6 h."""

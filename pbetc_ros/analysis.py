@@ -51,6 +51,7 @@ class BagAnalysis(TypedDict, total=False):
     barrier_note: str | None
     max_V_over_barrier: float | None
     profile_gaps: int
+    resends: int  # boundary-input messages that repeated an update already recorded
     traces: dict[str, Any]
 
 
@@ -78,6 +79,8 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     prof_ns: list[int] = []
     prof_u: list[np.ndarray] = []
     inputs: list[tuple[int, float, int]] = []
+    seen: set[tuple[int, int]] = set()  # (epoch, j): a resend is the same update again
+    resends = 0
     rejected: dict[str, int] = {}
     for msg in read_messages(bag_path):
         obj = decode(msg)
@@ -95,7 +98,11 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
                 prof_u.append(u)
             elif topic is ms.BOUNDARY_INPUT:
                 inp = ms.decode_boundary_input(obj)
-                inputs.append((t_ns, inp.U, inp.j))
+                if inp.key in seen:
+                    resends += 1
+                else:
+                    seen.add(inp.key)
+                    inputs.append((t_ns, inp.U, inp.j))
         except ms.DecodeError as exc:
             rejected[f"{msg.topic}:{exc.reason}"] = rejected.get(f"{msg.topic}:{exc.reason}", 0) + 1
     topics: dict[str, TopicStats] = {
@@ -122,6 +129,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
         **dwell_statistics(ev),  # type: ignore[typeddict-item]
         "sensor_period_s": period, "horizon_s": horizon, "reduction_factor": reduction,
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
+        "resends": resends,
         "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,
     }
     idx = _decimate(len(p_t))

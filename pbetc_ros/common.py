@@ -27,7 +27,7 @@ from pbetc_core.config import PAPER_EXAMPLE, Config
 from pbetc_core.validation import ParameterError
 
 __all__ = ["LOOP_DEFAULTS", "declare", "declare_parameters", "profile_publishers", "ready_peers", "wait_until",
-           "make_executor", "run_node", "CpuMeter"]
+           "make_executor", "run_node", "CpuMeter", "require_positive"]
 
 LOOP_DEFAULTS: dict[str, tuple[Any, str]] = {
     "loop.sensor_period": (0.0, "seconds of simulation time between profile samples; 0: dt (h for PETC)"),
@@ -67,6 +67,13 @@ def declare(node: Node, name: str, default: Any, description: str, dynamic: bool
     return node.declare_parameter(name, default, descriptor).value
 
 
+def require_positive(*named: tuple[str, float]) -> None:
+    """ParameterError naming the first (name, value) that is not a finite number > 0."""
+    for name, value in named:
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ParameterError(f"violated: {name} > 0 (got {value!r})")
+
+
 def declare_parameters(node: Node) -> tuple[Config, dict[str, Any]]:
     """Declare every pbetc parameter read-only and return (core config, loop settings)."""
     values = {}
@@ -80,9 +87,7 @@ def declare_parameters(node: Node) -> tuple[Config, dict[str, Any]]:
     cfg.values["trigger.B"] = None if values["trigger.B"] is None else float(values["trigger.B"])
     cfg.values["trigger.eta"] = None if values["trigger.eta"] is None else float(values["trigger.eta"])
     cfg.source = "ROS parameters"
-    for key in ("real_time_factor", "telemetry_period", "match_timeout"):
-        if not (isinstance(loop[key], (int, float)) and math.isfinite(loop[key]) and loop[key] > 0):
-            raise ParameterError(f"violated: loop.{key} > 0 (got {loop[key]!r})")
+    require_positive(*((f"loop.{key}", loop[key]) for key in ("real_time_factor", "telemetry_period", "match_timeout")))
     if not (loop["sensor_period"] >= 0 and loop["horizon"] >= 0):
         raise ParameterError("violated: loop.sensor_period >= 0 and loop.horizon >= 0")
     return cfg, loop

@@ -51,16 +51,22 @@ def _param_arg(name: str, value: Any) -> str:
 
 
 class NodeProcess:
-    """One node process; ``stop`` sends SIGINT and waits."""
+    """One node process; ``stop`` sends SIGINT and waits.
+
+    ``name`` renames the node (its status name follows), ``namespace`` moves it (``-r __ns:=...``),
+    ``label`` names its log and summary files (default: the node name), e.g. for a restarted node.
+    """
 
     def __init__(self, kind: str, out: Path, env: dict[str, str], params_file: str | None, params: dict[str, Any],
-                 name: str | None = None) -> None:
-        self.kind, self.name, self.out = kind, name or kind, out
+                 name: str | None = None, namespace: str | None = None, label: str | None = None) -> None:
+        self.kind, self.name, self.out = kind, label or name or kind, out
         self.summary_path = out / f"{self.name}.json"
         self.log_path = out / f"{self.name}.log"
         args = [sys.executable, "-m", f"pbetc_ros.{kind}", "--ros-args"]
         if name:
             args += ["-r", f"__node:={name}"]
+        if namespace:
+            args += ["-r", f"__ns:={namespace}"]
         if params_file:
             args += ["--params-file", str(params_file)]
         for key, value in {**params, "loop.summary_file": str(self.summary_path)}.items():
@@ -108,17 +114,20 @@ class Graph:
     """A set of node processes sharing one private domain, parameter file and output folder."""
 
     def __init__(self, out: Path, params_file: str | None = None, domain_id: int | None = None,
-                 params: dict[str, Any] | None = None) -> None:
+                 params: dict[str, Any] | None = None, namespace: str | None = None) -> None:
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.domain_id = private_domain_id() if domain_id is None else domain_id
         self.env = ros_environment(self.domain_id, self.out / "ros_log")
+        self.namespace = namespace
         self.params_file, self.params = params_file, dict(params or {})
         self.nodes: dict[str, NodeProcess] = {}
 
-    def start(self, kind: str, name: str | None = None, **params: Any) -> NodeProcess:
-        """Start ``pbetc_ros.<kind>``; ``name`` renames the node (and its status, log and summary)."""
-        node = NodeProcess(kind, self.out, self.env, self.params_file, {**self.params, **params}, name)
+    def start(self, kind: str, name: str | None = None, label: str | None = None, **params: Any) -> NodeProcess:
+        """Start ``pbetc_ros.<kind>`` in the graph's namespace; ``name`` renames the node (and its status),
+        ``label`` names its files and its entry in ``nodes`` (to start a node again after it died)."""
+        node = NodeProcess(kind, self.out, self.env, self.params_file, {**self.params, **params}, name,
+                           self.namespace, label)
         self.nodes[node.name] = node
         return node
 

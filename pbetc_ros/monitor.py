@@ -1,19 +1,28 @@
-"""``monitor`` node: recomputes V, W and the update count from the profile and input streams.
+"""``monitor`` node: recomputes V, W and m from the profile stream and the inputs the plant applied.
 
-Uses the same pbetc_core code as the trigger (ProfileFunctionals and
-PerformanceTracker with the one m-integration rule), with the events taken from
-``/pbetc/boundary_input``. A profile sample is processed once the trigger's
-status shows it has handled that sample and every input up to it has arrived,
-so inputs and samples pair up whatever order DDS delivers the two topics in.
-Cross-checks V and W against the trigger's status, WARNs when V exceeds the
-barrier (for every variant: the robust one tolerates W < 0 in its trigger, but whether
-V stayed below the barrier is still the truth to report), logs (rate-limited) and
-publishes its own status on /diagnostics.
+The truth about the loop is the profile (what the plant did) and the plant's acknowledgements on
+``pbetc/applied_input`` (which input acted, from when): the monitor integrates m with
+:class:`pbetc_core.lyapunov.PerformanceTracker` fed those application times, the same arithmetic
+the trigger's :class:`pbetc_core.actuation.ActuatedTrigger` does, and cross-checks the trigger's
+reported V and W. A sample is processed once the plant's status shows that every application up to
+that sample is known (its held input's acknowledgement has arrived) and the trigger's status shows
+that its decisions up to that sample are known (while there is a trigger), so samples, decisions and
+acknowledgements pair up whatever order DDS delivers the topics in.
+
+Reported besides V and W: the decided updates (``pbetc/boundary_input``), the actuation delay per
+update (application time minus t_j), gaps in the profile stream, the time in open loop (the plant
+running on an input older than the trigger's latest decision, plus the time without a live trigger),
+and the barrier judged per trigger epoch (a restarted trigger starts a new barrier from the V it sees;
+the monitor restarts its own at the same sample). V above the barrier is reported for every variant
+(the robust one tolerates W < 0 in its trigger, but whether V stayed below the barrier is still the
+truth). A monitor started late seeds m and the barrier from the trigger's status. The plant falling
+silent for ``loop.silence_timeout`` wall seconds makes the status STALE.
 """
 from __future__ import annotations
 
 import math
 import sys
+import time
 from collections import deque
 from typing import Any
 
@@ -21,11 +30,14 @@ import numpy as np
 
 import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
-from pbetc_core.simulate import dwell_statistics
 
-from .common import profile_publishers, run_node
+from .common import profile_publishers, require_positive, run_node
 from .node import PbetcNode, ProfileStream
-from .summaries import MonitorSummary
+from .summaries import ActuationRecord, MonitorSummary
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
 
 
 class MonitorNode(PbetcNode):
@@ -33,118 +45,287 @@ class MonitorNode(PbetcNode):
         super().__init__("monitor")
         self.trigger_status = self.peer_status(self.param("loop.trigger_name", "trigger",
                                                           "node name of the trigger to follow (same namespace)"))
+        self.plant_status = self.peer_status(self.param("loop.plant_name", "plant",
+                                                        "node name of the plant to follow (same namespace)"))
         self.log_period = self.param("loop.log_period", 2.0, "wall seconds between console lines")
+        self.silence_timeout = float(self.param(
+            "loop.silence_timeout", 1.0, "wall seconds without a profile sample before the plant counts as silent"))
+        self.trigger_timeout = float(self.param(
+            "loop.trigger_timeout", 2.0, "wall seconds without a trigger status before the trigger counts as gone"))
+        require_positive(("loop.silence_timeout", self.silence_timeout), ("loop.trigger_timeout", self.trigger_timeout))
         scenario = self.scenario()
         self.design = scenario.design
         self.period = scenario.sensor_period
         self.functionals = ProfileFunctionals(self.design)
         self.tracker = PerformanceTracker(self.design, scenario.c, scenario.strategy.robust)
         self.state = self.tracker.state
-        self.pending: deque[Samples] = deque()
-        self.inputs: dict[int, tuple[float, float]] = {}
-        self.input_by_stamp: dict[int, float] = {}  # t_j in ns -> U_j
-        self.inputs_complete = 0  # inputs 0..inputs_complete-1 have all arrived
-        self.confirmed_t = -math.inf
-        self.trigger_reported: dict[float, tuple[float, float]] = {}
+        self.buffer: deque[Samples] = deque()
+        self.decisions: dict[tuple[int, int], float] = {}  # (epoch, j) -> t_j
+        self.epoch_starts: dict[int, float] = {}  # epoch -> its first decision's t_j
+        self.applied: dict[tuple[int, int], tuple[float, float]] = {}  # (epoch, j) -> (t_a, U)
+        self.applied_at: dict[int, float] = {}  # t_a in ns -> U applied from that sample on
+        self.confirmed_t = -math.inf  # by the plant: every application up to it is known
+        self.trigger_confirmed_t = -math.inf  # by the trigger: every decision up to it is known
+        self._seed_candidate: tuple[float, float, float] | None = None
+        self.outage_samples: list[tuple[Samples, float | None]] = []
+        self.epoch: int | None = None  # the trigger epoch whose barrier is being judged
+        self.epochs = 0
+        self.held_U = 0.0
+        self.trigger_reported: dict[int, tuple[float, float]] = {}
+        self.trigger_seen_wall: float | None = None
+        self.trigger_gone_since_t: float | None = None  # simulation time the current trigger outage began
+        self.trigger_outages = 0
+        self.trigger_outage_s = 0.0
         self.processed = 0
         self.max_rel_V = self.max_rel_W = 0.0
-        self.max_input_diff = 0.0
         self.compared = 0
         self.barrier_violations = 0
+        self.m_nonpositive = 0
+        self.violations_by_epoch: dict[int, int] = {}
+        self.worst_ratio, self.worst_ratio_t = 0.0, None
         self.V = self.W = float("nan")
-        self.input_checker = ms.StreamChecker()
+        self.seeded = False
+        self.rejected_inputs = 0
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
                                  ms.BOUNDARY_INPUT.qos_profile())
+        self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
+                                 ms.APPLIED_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
 
-    @staticmethod
-    def _key(t: float) -> int:
-        return int(round(t * 1e9))
-
+    # -- intake ---------------------------------------------------------------------------
     def on_profile(self, msg: Any) -> None:
+        restarts = self.stream.restarts
         got = self.stream.accept(msg)
+        if self.stream.restarts != restarts:  # a restarted plant: a new loop from its t = 0
+            self.get_logger().warning("the plant's time started again from 0: it was restarted")
+            self.buffer.clear()
+            self.applied_at = {k: U for k, U in self.applied_at.items() if k == 0}  # the new run's, from t = 0
+            self.confirmed_t = self.trigger_confirmed_t = -math.inf
+            self.epoch, self.epoch_starts = None, {}  # the trigger starts a new loop on the new plant
+            self.outage_samples = []
+            self.tracker.restart()
         if got is None:
             return
         t, u = got
         self.cpu.mark()
-        self.pending.append(self.functionals(t, u))
+        self.buffer.append(self.functionals(t, u))
         self.drain()
 
+    def _decode(self, msg: Any) -> ms.BoundaryInput | None:
+        try:
+            return ms.decode_boundary_input(msg)
+        except ms.DecodeError as err:
+            self.rejected_inputs += 1
+            self.warn(f"rejected boundary input or acknowledgement: {err}")
+            return None
+
     def on_input(self, msg: Any) -> None:
-        got = self.input_checker.accept(ms.decode_boundary_input, msg)
+        got = self._decode(msg)
         if got is None:
-            self.warn(f"rejected boundary input: {self.input_checker.last_error}")
             return
-        t_j, U, j, _ = got
-        self.inputs[j] = (t_j, U)
-        self.input_by_stamp[self._key(t_j)] = U
-        while self.inputs_complete in self.inputs:
-            self.inputs_complete += 1
+        self.decisions.setdefault(got.key, got.t)
+        self.drain()
+
+    def on_applied(self, msg: Any) -> None:
+        got = self._decode(msg)
+        if got is None:
+            return
+        self.applied[got.key] = (got.t, got.U)
+        self.applied_at[_ns(got.t)] = got.U
         self.drain()
 
     def on_status(self, msg: Any) -> None:
-        status = ms.decode_status(msg).get(self.trigger_status)
-        if status is None:
-            return
-        v = status["values"]
-        t = float(v.get("t", -1.0))
-        if t < 0:
-            return
-        if self.inputs_complete >= int(v.get("updates", 0)):  # every input up to that status has arrived
-            self.confirmed_t = max(self.confirmed_t, t)
-        self.trigger_reported[self._key(t)] = (float(v["V"]), float(v["W"]))
+        statuses = ms.decode_status(msg)
+        plant = statuses.get(self.plant_status)
+        if plant is not None:
+            v = plant["values"]
+            key = (v.get("held_epoch"), v.get("held_j"))
+            if "sim_time" in v and (key in self.applied or "held_epoch" not in v):
+                self.confirmed_t = max(self.confirmed_t, float(v["sim_time"]))  # every application up to it known
+        trig = statuses.get(self.trigger_status)
+        if trig is not None:
+            self.trigger_seen_wall = time.monotonic()
+            v = trig["values"]
+            if "epoch" in v and "loop_start_t" in v and int(v["epoch"]) not in self.epoch_starts:
+                self.epoch_starts[int(v["epoch"])] = t0 = float(v["loop_start_t"])
+                if self.processed and self.epoch is not None and int(v["epoch"]) > self.epoch \
+                        and t0 <= float(self.state.t):
+                    self._replay_from(t0)
+            if "epoch" in v and "last_j" in v and (int(v["epoch"]), int(v["last_j"])) in self.decisions:
+                self.trigger_confirmed_t = max(self.trigger_confirmed_t, float(v.get("t", -1.0)))
+            if {"t", "V", "W"} <= set(v) and float(v["t"]) >= 0:
+                self.trigger_reported[_ns(float(v["t"]))] = (float(v["V"]), float(v["W"]))
+                if not self.seeded and self.processed == 0 and "m" in v and "barrier" in v:
+                    self._seed_candidate = (float(v["t"]), float(v["m"]), float(v["barrier"]))
         self.drain()
 
+    # -- processing -----------------------------------------------------------------------
+    def _trigger_gone(self) -> bool:
+        return self.trigger_seen_wall is not None and time.monotonic() - self.trigger_seen_wall > self.trigger_timeout
+
     def drain(self) -> None:
-        """Process every buffered sample whose events are known (see the module docstring)."""
-        st = self.state
-        while self.pending and self.pending[0].t[0] <= self.confirmed_t + 1e-12:
-            s = self.pending.popleft()
-            t = float(s.t[0])
-            key = self._key(t)
-            sent = self.input_by_stamp.get(key)
-            self.V, self.W, _ = self.tracker.observe(s, sent is not None)
-            if sent is not None:
-                self.max_input_diff = max(self.max_input_diff, abs(sent - st.U))
-            self.processed += 1
-            if self.tracker.barrier_violated():
-                self.barrier_violations += 1
-                self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
-            reported = self.trigger_reported.pop(key, None)
-            if len(self.trigger_reported) > 256:  # statuses for samples that never arrived
-                self.trigger_reported = {k: v for k, v in self.trigger_reported.items() if k > key}
-            if reported is not None:
-                Vt, Wt = reported
-                scale = max(abs(self.V), 1e-300)
-                self.max_rel_V = max(self.max_rel_V, abs(Vt - self.V) / scale)
-                self.max_rel_W = max(self.max_rel_W, abs(Wt - self.W) / scale)
-                self.compared += 1
-            self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.tracker.event_times)}")
+        """Process every buffered sample whose applied inputs and decisions are known (module docstring)."""
+        limit = self.confirmed_t if self._trigger_gone() else min(self.confirmed_t, self.trigger_confirmed_t)
+        while self.buffer and self.buffer[0].t[0] <= limit + 1e-12:
+            self._process(self.buffer.popleft())
+        if self._trigger_gone() and self.trigger_gone_since_t is None and self.processed:
+            self.trigger_gone_since_t = float(self.state.t)
+            self.trigger_outages += 1
+            self.get_logger().warning(f"no status from the trigger for {self.trigger_timeout:g} s: open loop, the "
+                                      f"plant holds U = {self.held_U:.6g}")
+
+    def _replay_from(self, t0: float) -> None:
+        """A new trigger whose first sample t0 was processed already (during the outage, with only the plant's
+        confirmation): process the samples from t0 again, so its barrier starts where the trigger's did."""
+        kept = [(s, U) for s, U in self.outage_samples if float(s.t[0]) >= t0 - 1e-12]
+        if not kept or _ns(float(kept[0][0].t[0])) != _ns(t0):
+            self.get_logger().warning(f"a new trigger started at t = {t0:.4f} s, before the samples kept: its "
+                                      "barrier is judged from the next sample on")
+            self.epoch_starts[max(self.epoch_starts)] = float(self.state.t)
+            return
+        self.outage_samples = []
+        self.processed -= len(kept)
+        for s, U in kept:
+            if U is not None:
+                self.applied_at[_ns(float(s.t[0]))] = U
+            self._process(s)
+
+    def _new_epoch_at(self, t: float) -> int | None:
+        """The epoch newer than the one judged whose first decision was taken at this sample, if any."""
+        for epoch, t0 in self.epoch_starts.items():
+            if (self.epoch is None or epoch > self.epoch) and _ns(t0) == _ns(t):
+                return epoch
+        return None
+
+    def _process(self, s: Samples) -> None:
+        t = float(s.t[0])
+        key = _ns(t)
+        epoch = self._new_epoch_at(t)
+        if epoch is not None:
+            if self.epoch is not None:
+                self.get_logger().info(f"a new trigger (epoch {epoch}) starts a new barrier at t = {t:.4f} s")
+            if self.trigger_gone_since_t is not None:
+                self.trigger_outage_s += t - self.trigger_gone_since_t
+                self.trigger_gone_since_t = None
+                self.outage_samples = []
+            self.epoch, self.epochs = epoch, self.epochs + 1
+            self.tracker.restart()
+        applied = self.applied_at.pop(key, None)
+        if self.trigger_gone_since_t is not None:  # kept, in case the next trigger started at one of them
+            self.outage_samples.append((s, applied))
+            if len(self.outage_samples) > 600_000:
+                del self.outage_samples[0]
+        if self.tracker.samples == 0:
+            if not self._start(s, applied):
+                return
+        else:
+            self.V, self.W, _ = self.tracker.observe(s, applied=applied)
+        if applied is not None:
+            self.held_U = applied
+        self.processed += 1
+        self._judge(s)
+        reported = self.trigger_reported.pop(key, None)
+        if len(self.trigger_reported) > 256:  # statuses for samples that never arrived
+            self.trigger_reported = {k: v for k, v in self.trigger_reported.items() if k > key}
+        if reported is not None:
+            Vt, Wt = reported
+            scale = max(abs(self.V), 1e-300)
+            self.max_rel_V = max(self.max_rel_V, abs(Vt - self.V) / scale)
+            self.max_rel_W = max(self.max_rel_W, abs(Wt - self.W) / scale)
+            self.compared += 1
+        self.info(f"t={t:.3f} s V={self.V:.6g} W={self.W:.6g} updates={len(self.decisions)}")
+
+    def _start(self, s: Samples, applied: float | None) -> bool:
+        """The first sample of a barrier: the start of a trigger epoch, or (a monitor that joined late)
+        the sample of the trigger's status it seeds from. False: not a usable start, skip the sample."""
+        t = float(s.t[0])
+        held = applied if applied is not None else self.held_U
+        if self.epoch is not None and self.epoch_starts.get(self.epoch) is not None \
+                and _ns(self.epoch_starts[self.epoch]) == _ns(t):
+            self.V, self.W, _ = self.tracker.observe(s, applied=held)
+            return True
+        seed = self._seed_candidate
+        if seed is not None and _ns(seed[0]) == _ns(t):
+            self.tracker.resume(s, m=seed[1], barrier=seed[2], U=held)
+            self.seeded = True
+            st = self.state
+            self.V, self.W = float(st.barrier(t) - st.W), float(st.W)
+            self.get_logger().info(f"joined a running loop: m and the barrier seeded from the trigger at t = {t:.4f} s")
+            return True
+        return False
+
+    def _judge(self, s: Samples) -> None:
+        st, t = self.state, float(s.t[0])
+        if not st.m > 0:  # Lemma 1, R3: with an actuation delay the -rho d^2 term can drain m
+            self.m_nonpositive += 1
+            self.warn(f"m = {st.m:.3g} <= 0 at t = {t:.4f} s: V is not a Lyapunov function there (R3 fails)")
+        ratio = self.V / float(st.barrier(t))
+        if ratio > self.worst_ratio and t > 0:
+            self.worst_ratio, self.worst_ratio_t = ratio, t
+        if self.tracker.barrier_violated():
+            self.barrier_violations += 1
+            if self.epoch is not None:
+                self.violations_by_epoch[self.epoch] = self.violations_by_epoch.get(self.epoch, 0) + 1
+            self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
+
+    # -- reporting ------------------------------------------------------------------------
+    def actuation(self) -> list[ActuationRecord]:
+        out: list[ActuationRecord] = []
+        for key, t_j in sorted(self.decisions.items()):
+            t_a = self.applied.get(key, (None, None))[0]
+            out.append({"epoch": key[0], "j": key[1], "t_j": t_j, "applied_t": t_a,
+                        "delay_s": None if t_a is None else t_a - t_j})
+        return out
 
     def counters(self) -> MonitorSummary:
-        times = np.asarray(self.tracker.event_times)
+        records = self.actuation()
+        delays = np.array([r["delay_s"] for r in records if r["delay_s"] is not None])
+        now_t = float(self.state.t) if self.processed else 0.0
+        in_flight = sum(max(0.0, (r["applied_t"] if r["applied_t"] is not None else now_t) - r["t_j"])
+                        for r in records)
+        outage = self.trigger_outage_s + (now_t - self.trigger_gone_since_t if self.trigger_gone_since_t is not None
+                                          else 0.0)
+
+        def q(p: float) -> float | None:
+            return float(np.percentile(delays, p)) if delays.size else None
+
+        times = sorted(t for t in self.decisions.values())
+        dw = np.diff(times)
         return {
-            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.pending),
-            "lost_samples": self.stream.lost, "rejected": self.stream.rejected + self.input_checker.rejected,
-            "updates": len(self.tracker.event_times), "boundary_input_received": len(self.inputs),
+            "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.buffer),
+            "lost_samples": self.stream.lost, "gaps": self.stream.gaps, "longest_gap_s": self.stream.longest_gap,
+            "rejected": self.stream.rejected + self.rejected_inputs,
+            "updates": len(self.decisions), "boundary_input_received": len(self.decisions),
+            "acknowledged": len(self.applied), "epochs": self.epochs,
             "V": self.V if self.processed else None, "W": self.W if self.processed else None,
-            "t": float(self.state.t) if self.processed else -1.0,
-            **dwell_statistics(times),
+            "t": now_t if self.processed else -1.0,
+            "avg_dwell_s": float(dw.mean()) if dw.size else None, "min_dwell_s": float(dw.min()) if dw.size else None,
+            "max_dwell_s": float(dw.max()) if dw.size else None,
+            "actuation_delay_p50_s": q(50), "actuation_delay_p99_s": q(99), "actuation_delay_max_s": q(100),
+            "open_loop_s": in_flight + outage, "trigger_outages": self.trigger_outages, "trigger_outage_s": outage,
             "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
+            "m_nonpositive": self.m_nonpositive,
+            "barrier_violations_by_epoch": {str(k): v for k, v in self.violations_by_epoch.items()},
+            "worst_V_over_barrier": self.worst_ratio if self.processed else None,
+            "worst_V_over_barrier_t": self.worst_ratio_t, "seeded_from_trigger": self.seeded,
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
-            "crosscheck_max_rel_W": self.max_rel_W, "max_input_difference": self.max_input_diff,
-            "profile_publishers": profile_publishers(self),
-            "event_times": times.tolist(),
+            "crosscheck_max_rel_W": self.max_rel_W, "profile_publishers": profile_publishers(self),
+            "event_times": times, "actuation": records,
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:
+        t = max(c["t"], 0.0)
+        if self.stream.samples and self.stream.silent_for() > self.silence_timeout:
+            return ms.LEVEL_STALE, f"no profile sample for {self.stream.silent_for():.1f} s (plant silent)", t
+        if self._trigger_gone():
+            return ms.LEVEL_WARN, "no trigger: open loop", t
         level = ms.LEVEL_WARN if (self.barrier_violations or self.stream.lost) else ms.LEVEL_OK
-        return level, "barrier violated" if self.barrier_violations else "ok", max(c["t"], 0.0)
+        return level, "barrier violated" if self.barrier_violations else "ok", t
 
 
 def main(args: list[str] | None = None) -> int:

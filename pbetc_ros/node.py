@@ -89,7 +89,7 @@ class ProfileStream:
     def __init__(self, nodes: int, period: float, warn: ms.RateLimitedWarner) -> None:
         self.nodes, self.period, self.warn = nodes, period, warn
         self.checker = ms.StreamChecker(strict=True)
-        self.samples = self.lost = self.gaps = 0
+        self.samples = self.lost = self.gaps = self.restarts = 0
         self.longest_gap = 0.0  # simulation seconds between two received samples, beyond one period
         self.last_gap = 0.0  # the gap before the sample just accepted (0: none)
         self.last_index = -1
@@ -98,8 +98,18 @@ class ProfileStream:
         self.last_arrival = time.monotonic()
 
     def accept(self, msg: Any) -> tuple[float, Any] | None:
-        """(t, u) of a good sample, None for a rejected one."""
+        """(t, u) of a good sample, None for a rejected one.
+
+        A sample stamped t = 0 after later ones is a restarted plant, not time going backwards: the
+        stream starts again (``restarts`` counts them; counters keep adding up).
+        """
         got = self.checker.accept(ms.decode_profile, msg, self.nodes)
+        if got is None and self.checker.last_error is not None and self.checker.last_error.reason == "time_backwards" \
+                and ms.stamp_to_nanoseconds(msg.header.stamp) == 0:
+            self.checker.counts["time_backwards"] -= 1
+            self.checker.last_t, self.last_index = None, -1
+            self.restarts += 1
+            got = self.checker.accept(ms.decode_profile, msg, self.nodes)
         if got is None:
             self.warn(f"rejected profile sample: {self.checker.last_error}")
             return None

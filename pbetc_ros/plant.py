@@ -50,8 +50,11 @@ class PlantNode(PbetcNode):
         horizon = self.loop["horizon"]
         self.last_index = int(math.floor(horizon / self.period + 1e-9)) if horizon > 0 else None
         self.U = 0.0
-        self.held: ms.BoundaryInput | None = None
+        # holding the zero input since t = 0, as (epoch 0, j 0): older than any trigger's input; acknowledged
+        # (latched) at start, so a trigger or monitor knows what the plant holds before its first decision
+        self.held = ms.BoundaryInput(0.0, 0.0, 0, 0)
         self._applied_t = 0.0  # simulation time at which the held input took effect
+        self.clock_started_wall: float | None = None  # time.time() when the peers had matched
         self.n = -1
         self.done = False
         self.inputs_received = self.inputs_stale = self.inputs_repeated = 0
@@ -71,6 +74,7 @@ class PlantNode(PbetcNode):
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
+        self.acknowledge(0.0, self.held)
         self._profile_msg = ms.PROFILE.msg_class()()
         self._clock_msg = ms.CLOCK.msg_class()()
         self.profile_bytes = 0
@@ -92,6 +96,7 @@ class PlantNode(PbetcNode):
             f"real-time factor {self.loop['real_time_factor']:g}, horizon "
             f"{self.loop['horizon'] or 'unbounded'} s")
         self.wall0 = time.monotonic()
+        self.clock_started_wall = time.time()
         self.publish_sample()
         # publish every due sample each tick; ticks no faster than 1 kHz keep executor overhead bounded
         self.create_timer(max(self.period / self.loop["real_time_factor"], 0.001), self.tick)
@@ -139,17 +144,17 @@ class PlantNode(PbetcNode):
         record: InputRecord = {"epoch": got.epoch, "j": got.j, "t_j": got.t, "U": got.U,
                                "received_wall": time.time(), "applied_t": None, "outcome": "applied"}
         held = self.held
-        if held is not None and got.key == held.key:
+        if got.key == held.key:
             self.inputs_repeated += 1  # a resend: the first acknowledgement may have been lost
             record["outcome"] = "repeat"
             self.acknowledge(self._applied_t, got)
-        elif held is not None and got.key < held.key:
+        elif got.key < held.key:
             self.inputs_stale += 1
             record["outcome"] = "stale"
             self.warn(f"ignored a stale boundary input (epoch {got.epoch}, j {got.j}): holding "
                       f"(epoch {held.epoch}, j {held.j})")
         else:
-            if held is not None and got.epoch == held.epoch:
+            if got.epoch == held.epoch:
                 self.missed_inputs += max(0, got.j - held.j - 1)
             self.held, self.U, self._applied_t = got, got.U, self.sim_time
             record["applied_t"] = self._applied_t
@@ -176,11 +181,11 @@ class PlantNode(PbetcNode):
             "boundary_input_applied": len(self.delays), "boundary_input_stale": self.inputs_stale,
             "boundary_input_repeated": self.inputs_repeated,
             "boundary_input_missed": self.missed_inputs, "boundary_input_rejected": dict(self.checker.counts),
-            "held_epoch": self.held.epoch if self.held else None, "held_j": self.held.j if self.held else None,
-            "held_U": self.U, "held_since_t": self._applied_t if self.held else None,
+            "held_epoch": self.held.epoch, "held_j": self.held.j, "held_U": self.U, "held_since_t": self._applied_t,
             "actuation_delay_p50_s": delay(50), "actuation_delay_p99_s": delay(99),
             "actuation_delay_max_s": delay(100), "finished": self.done, "sim_time": self.sim_time,
             "input_times": list(self.input_times), "inputs": list(self.input_log),
+            "clock_started_wall": self.clock_started_wall,
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:

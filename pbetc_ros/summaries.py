@@ -47,10 +47,10 @@ class PlantSummary(TypedDict):
     boundary_input_repeated: int
     boundary_input_missed: int
     boundary_input_rejected: dict[str, int]
-    held_epoch: int | None
-    held_j: int | None
+    held_epoch: int  # the input the plant holds: (0, 0) is the zero input it starts with
+    held_j: int
     held_U: float
-    held_since_t: float | None
+    held_since_t: float
     actuation_delay_p50_s: float | None
     actuation_delay_p99_s: float | None
     actuation_delay_max_s: float | None
@@ -58,6 +58,22 @@ class PlantSummary(TypedDict):
     sim_time: float
     input_times: list[float]
     inputs: list[InputRecord]
+    clock_started_wall: float | None
+
+
+class SendRecord(TypedDict):
+    """One update as the trigger sent it: when (wall), how often it was resent, when it was acknowledged
+    (wall) and the simulation time the plant applied it; ``forced``: decided by a gap rule."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    sent_wall: float
+    resends: int
+    forced: bool
+    acked_wall: float | None
+    applied_t: float | None
 
 
 class TriggerSummary(TypedDict):
@@ -66,16 +82,31 @@ class TriggerSummary(TypedDict):
     strategy: str
     c: float
     sensor_period: float
+    epoch: int
+    loop_start_t: float | None  # the sample its barrier started at (a restarted plant starts a new loop)
+    last_j: int | None  # the last event index decided in this epoch
     profile_publishers: int
     samples: int
     lost_samples: int
+    gaps: int
+    longest_gap_s: float
     first_sample_t: float | None
     last_sample_t: float | None
     rejected: int
     rejected_by_reason: dict[str, int]
     updates: int
-    boundary_input_sent: int
-    t: float  # simulation time of the last sample (-1 before the first)
+    boundary_input_sent: int  # distinct inputs (resends not counted)
+    resends: int
+    pending: int  # 1 while an update is in flight (decided, not yet acknowledged)
+    acknowledged: int
+    forced_events: int
+    gaps_covered: int
+    late_updates: int
+    rewinds: int
+    plant_restarts: int
+    superseded_by: int | None
+    plant_silent_s: float | None
+    t: float  # the last sample whose V, W, m no acknowledgement can still change (-1 before the first)
     V: float | None
     W: float | None
     m: float | None
@@ -85,6 +116,17 @@ class TriggerSummary(TypedDict):
     max_dwell_s: float | None
     event_times: list[float]
     inputs: list[float]
+    sends: list[SendRecord]
+
+
+class ActuationRecord(TypedDict):
+    """One update as the monitor saw it: decided at t_j, applied by the plant at applied_t (simulation time)."""
+
+    epoch: int
+    j: int
+    t_j: float
+    applied_t: float | None
+    delay_s: float | None
 
 
 class MonitorSummary(TypedDict):
@@ -93,23 +135,38 @@ class MonitorSummary(TypedDict):
     processed: int
     pending: int
     lost_samples: int
+    gaps: int
+    longest_gap_s: float
     rejected: int
     updates: int
     boundary_input_received: int
+    acknowledged: int
+    epochs: int
     V: float | None
     W: float | None
     t: float
     avg_dwell_s: float | None
     min_dwell_s: float | None
     max_dwell_s: float | None
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    actuation_delay_max_s: float | None
+    open_loop_s: float  # plant on an input older than the latest decision, plus time without a trigger
+    trigger_outages: int
+    trigger_outage_s: float
     barrier_violations: int
     barrier_respected: bool
+    m_nonpositive: int  # samples where m <= 0 (R3 of Theorem exv fails there)
+    barrier_violations_by_epoch: dict[str, int]
+    worst_V_over_barrier: float | None
+    worst_V_over_barrier_t: float | None
+    seeded_from_trigger: bool
     crosscheck_compared: int
     crosscheck_max_rel_V: float
     crosscheck_max_rel_W: float
-    max_input_difference: float
     profile_publishers: int
     event_times: list[float]
+    actuation: list[ActuationRecord]
 
 
 class RecorderSummary(TypedDict):

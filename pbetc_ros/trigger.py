@@ -1,11 +1,20 @@
 """``trigger`` node: runs a pbetc_core trigger on the profile stream, publishes inputs only at events.
 
-Every accepted profile sample goes to the same trigger object the simulator
-uses (one sample per ``process`` call); an event publishes U_j on
-``/pbetc/boundary_input`` stamped with the sample time t_j. Malformed samples
-are rejected, counted and never produce an input; gaps in the sample
-sequence are counted as lost. Status (V, W, m, updates, dwell) goes to
-``/diagnostics`` every ``loop.telemetry_period`` wall seconds.
+Every accepted profile sample goes to the same trigger object the simulator uses, wrapped in
+:class:`pbetc_core.actuation.ActuatedTrigger`: an event publishes U_j on ``pbetc/boundary_input``
+(stamp t_j, event index j, this process's epoch), and the update counts as acting only once the
+plant acknowledges it on ``pbetc/applied_input``; meanwhile m and Gamma use the input the plant
+holds, no second event is decided, and the input is resent every ``loop.resend_timeout`` wall
+seconds until it is acknowledged. Gaps in the sample stream follow the per-family rules of
+:mod:`pbetc_core.actuation` (covered by the bound (ineq), or one forced update). Malformed samples
+are rejected, counted and never produce an input.
+
+Every start of the process is a new epoch (and a fresh performance barrier from the V it sees at
+its first sample); the input the plant already holds, from a previous trigger, is learned from the
+latched acknowledgement. A plant that falls silent for ``loop.silence_timeout`` wall seconds makes
+the status STALE; a plant whose time starts again from the beginning (it was restarted) restarts the
+loop (a new barrier, j continuing in the same epoch). An acknowledgement from a newer epoch means
+another trigger has replaced this one: it stops deciding and says so.
 """
 from __future__ import annotations
 
@@ -16,73 +25,197 @@ from typing import Any
 import numpy as np
 
 import msg_schemas as ms
-from pbetc_core.lyapunov import ProfileFunctionals
+from pbetc_core.actuation import ActuatedTrigger, Decision
+from pbetc_core.lyapunov import ProfileFunctionals, Samples
 from pbetc_core.simulate import dwell_statistics
 
-from .common import profile_publishers, run_node
+from .common import profile_publishers, require_positive, run_node
 from .node import PbetcNode, ProfileStream
-from .summaries import TriggerSummary
+from .summaries import SendRecord, TriggerSummary
 
 
 class TriggerNode(PbetcNode):
     def __init__(self) -> None:
         super().__init__("trigger")
-        scenario = self.scenario()
+        self.resend_timeout = float(self.param(
+            "loop.resend_timeout", 0.25, "wall seconds without an acknowledgement before an input is resent "
+            "(default: 5x the round trip of the lab's 50 ms delay cell)"))
+        self.silence_timeout = float(self.param(
+            "loop.silence_timeout", 1.0, "wall seconds without a profile sample before the plant counts as silent"))
+        self.ack_wait = float(self.param(
+            "loop.ack_wait", 2.0, "wall seconds to wait for the plant's (latched) acknowledgement before the first "
+            "decision; after it the trigger assumes the plant holds U = 0"))
+        require_positive(("loop.resend_timeout", self.resend_timeout), ("loop.silence_timeout", self.silence_timeout),
+                         ("loop.ack_wait", self.ack_wait))
+        self.waiting: list[Samples] = []  # samples before the plant's acknowledgement was heard
+        self.first_sample_wall: float | None = None
+        self.scenario_ = scenario = self.scenario()
         self.design = scenario.design
         self.period = scenario.sensor_period
         self.functionals = ProfileFunctionals(self.design)
-        self.trigger = scenario.make_trigger()
-        self.started = False
         self.epoch = time.time_ns() // 1_000_000  # a new epoch for every start of a trigger (ms since 1970)
-        self.inputs_sent = 0
+        self.act: ActuatedTrigger | None = None
+        self.j_offset = 0  # event indices already used in this epoch by loops before a plant restart
+        self.plant_holds: ms.BoundaryInput | None = None  # the latest acknowledgement seen, any epoch
+        self.superseded_by: int | None = None
+        self.plant_restarts = 0
+        self.resends = 0
+        self.sends: list[SendRecord] = []
+        self.last_send_wall = 0.0
+        self.events_all: list[tuple[float, float]] = []  # (t_j, U_j) over every loop of this process
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
+        self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
+                                 ms.APPLIED_INPUT.qos_profile())
+        self.create_timer(min(self.resend_timeout / 4, 0.05), self.check_resend)
         self.get_logger().info(
-            f"{self.trigger.name} c={self.trigger.c:g}: tau={self.design.tau:.5g} s, b*={self.design.b_star:.5g}, "
-            f"sensor period {self.period:g} s")
+            f"{scenario.strategy} c={scenario.c:g}: tau={self.design.tau:.5g} s, b*={self.design.b_star:.5g}, "
+            f"sensor period {self.period:g} s, epoch {self.epoch}")
 
+    # -- samples --------------------------------------------------------------------------
     def on_profile(self, msg: Any) -> None:
+        restarts = self.stream.restarts
         got = self.stream.accept(msg)
+        if self.stream.restarts != restarts:
+            self.plant_restarts += 1
+            self.get_logger().warning("the plant's time started again from 0: it was restarted; starting a new "
+                                      "loop (new barrier, event indices continue)")
+            self.j_offset += self.act.updates if self.act else 0
+            self.act = None
         if got is None:
             return
         t, u = got
         self.cpu.mark()
         s = self.functionals(t, u)
-        if not self.started:
-            self.started = True
-            self.publish_input(t, self.trigger.start(s))
-        elif self.trigger.process(s).event:
-            self.publish_input(t, self.trigger.U)
+        if self.superseded_by is not None:
+            return
+        if self.act is None:
+            self.waiting.append(s)
+            if self.plant_holds is None:  # what does the plant hold? its latched acknowledgement will say
+                self.first_sample_wall = self.first_sample_wall or time.monotonic()
+                if time.monotonic() - self.first_sample_wall < self.ack_wait:
+                    return
+                self.get_logger().warning(f"no acknowledgement from the plant within {self.ack_wait:g} s: "
+                                          "assuming it holds U = 0")
+            self._start_loop()
+            return
+        self._step(s, self.stream.last_gap)
 
-    def publish_input(self, t: float, U: float) -> None:
-        self.input_pub.publish(ms.encode_boundary_input(t, U, self.trigger.updates - 1, self.epoch))
-        self.inputs_sent += 1
+    def _start_loop(self) -> None:
+        """A new barrier at the first waiting sample, with the input the plant holds; then the rest."""
+        samples, self.waiting, self.first_sample_wall = self.waiting, [], None
+        held = self.plant_holds.U if self.plant_holds is not None else 0.0
+        self.act = ActuatedTrigger(self.scenario_.make_trigger(), held_U=held)
+        self.publish_input(self.act.start(samples[0]))
+        prev = float(samples[0].t[0])
+        for s in samples[1:]:
+            t = float(s.t[0])
+            self._step(s, t - prev if t - prev > 1.5 * self.period else 0.0)
+            prev = t
 
+    def _step(self, s: Samples, gap: float) -> None:
+        assert self.act is not None
+        decision = self.act.process(s, gap=gap)
+        if decision is not None:
+            self.publish_input(decision)
+
+    # -- inputs ---------------------------------------------------------------------------
+    def publish_input(self, d: Decision, resend: bool = False) -> None:
+        j = self.j_offset + d.j
+        self.input_pub.publish(ms.encode_boundary_input(d.t, d.U, j, self.epoch))
+        now = time.time()
+        self.last_send_wall = now
+        if resend:
+            self.resends += 1
+            self.sends[-1]["resends"] += 1
+        else:
+            self.events_all.append((d.t, d.U))
+            self.sends.append({"epoch": self.epoch, "j": j, "t_j": d.t, "U": d.U, "sent_wall": now, "resends": 0,
+                               "forced": d.forced, "acked_wall": None, "applied_t": None})
+
+    def check_resend(self) -> None:
+        """Resend the pending input after ``loop.resend_timeout``; start without the plant's
+        acknowledgement once ``loop.ack_wait`` has passed (samples may have stopped coming)."""
+        if self.act is None and self.waiting and self.first_sample_wall is not None \
+                and time.monotonic() - self.first_sample_wall >= self.ack_wait:
+            self.get_logger().warning(f"no acknowledgement from the plant within {self.ack_wait:g} s: "
+                                      "assuming it holds U = 0")
+            self._start_loop()
+        act = self.act
+        if act is None or act.pending is None or self.superseded_by is not None:
+            return
+        if time.time() - self.last_send_wall >= self.resend_timeout:
+            self.publish_input(act.pending, resend=True)
+
+    def on_applied(self, msg: Any) -> None:
+        try:
+            ack = ms.decode_boundary_input(msg)
+        except ms.DecodeError as err:
+            self.warn(f"rejected acknowledgement: {err}")
+            return
+        if self.plant_holds is None or ack.key >= self.plant_holds.key:
+            self.plant_holds = ack
+        if self.act is None and self.waiting:
+            self._start_loop()
+        if ack.epoch > self.epoch and self.superseded_by is None:
+            self.superseded_by = ack.epoch
+            self.get_logger().error(f"the plant holds an input of a newer trigger (epoch {ack.epoch}): this trigger "
+                                    f"(epoch {self.epoch}) has been replaced and stops deciding")
+            return
+        if ack.epoch != self.epoch or self.act is None:
+            return
+        record = next((r for r in reversed(self.sends) if r["j"] == ack.j), None)
+        if self.act.acknowledge(ack.j - self.j_offset, ack.t) and record is not None:
+            record["acked_wall"], record["applied_t"] = time.time(), ack.t
+
+    # -- reporting ------------------------------------------------------------------------
     def counters(self) -> TriggerSummary:
-        st = self.trigger.state
-        times = np.array([e[0] for e in self.trigger.events])
-        started = self.started
+        act = self.act
+        st = act.state if act is not None else None
+        times = np.array([t for t, _ in self.events_all])
+        final = act is not None and act.pending is None
+        gaps = act.gap_stats if act is not None else None
         return {
-            "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": self.trigger.name, "c": self.trigger.c,
-            "sensor_period": self.period, "profile_publishers": profile_publishers(self),
-            "samples": self.stream.samples, "lost_samples": self.stream.lost,
+            "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": str(self.scenario_.strategy),
+            "c": self.scenario_.c, "sensor_period": self.period, "epoch": self.epoch,
+            "loop_start_t": act.start_t if act is not None else None,
+            "last_j": self.j_offset + act.updates - 1 if act is not None else None,
+            "profile_publishers": profile_publishers(self),
+            "samples": self.stream.samples, "lost_samples": self.stream.lost, "gaps": self.stream.gaps,
+            "longest_gap_s": self.stream.longest_gap,
             "first_sample_t": self.stream.first_t, "last_sample_t": self.stream.last_t,
             "rejected": self.stream.rejected, "rejected_by_reason": dict(self.stream.checker.counts),
-            "updates": self.trigger.updates, "boundary_input_sent": self.inputs_sent,
-            "t": st.t if started else -1.0,
-            "V": float(st.barrier(st.t) - st.W) if started else None,
-            "W": float(st.W) if started else None, "m": float(st.m) if started else None,
-            "barrier": float(st.barrier(st.t)) if started else None,
+            "updates": len(self.events_all), "boundary_input_sent": len(self.sends), "resends": self.resends,
+            "pending": int(act is not None and act.pending is not None),
+            "acknowledged": sum(1 for r in self.sends if r["applied_t"] is not None),
+            "forced_events": gaps.forced_events if gaps else 0, "gaps_covered": gaps.covered if gaps else 0,
+            "late_updates": gaps.late_updates if gaps else 0, "rewinds": act.rewinds if act else 0,
+            "plant_restarts": self.plant_restarts, "superseded_by": self.superseded_by,
+            "plant_silent_s": self.stream.silent_for() if self.stream.samples else None,
+            # V, W, m at the last sample no acknowledgement can still change (t: its time; -1 before any)
+            "t": st.t if st is not None and final else (act.pending.t if act and act.pending else -1.0),
+            "V": float(st.barrier(st.t) - st.W) if st is not None and final else None,
+            "W": float(st.W) if st is not None and final else None,
+            "m": float(st.m) if st is not None and final else None,
+            "barrier": float(st.barrier(st.t)) if st is not None and final else None,
             **dwell_statistics(times),
-            "event_times": times.tolist(), "inputs": [e[1] for e in self.trigger.events],
+            "event_times": times.tolist(), "inputs": [U for _, U in self.events_all], "sends": list(self.sends),
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:
+        if self.superseded_by is not None:
+            return ms.LEVEL_ERROR, f"replaced by a newer trigger (epoch {self.superseded_by})", max(c["t"], 0.0)
+        if self.stream.samples == 0:
+            return ms.LEVEL_WARN, "waiting for profile (no plant?)", 0.0
+        if self.stream.silent_for() > self.silence_timeout:
+            return ms.LEVEL_STALE, f"no profile sample for {self.stream.silent_for():.1f} s (plant silent)", \
+                max(c["t"], 0.0)
         level = ms.LEVEL_WARN if (self.stream.lost or self.stream.rejected) else ms.LEVEL_OK
-        return level, f"{c['updates']} updates" if self.started else "waiting for profile", max(c["t"], 0.0)
+        text = f"{c['updates']} updates" + (", update in flight" if c["pending"] else "")
+        return level, text, max(c["t"], 0.0)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -107,13 +107,12 @@ def _signal_each(nodes, sig):
 
 def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_id):
     """A profile that grows while the input is held makes V exceed the barrier; with trigger.robust the
-    monitor used to report barrier_respected = true without checking."""
-    from pbetc_core import load_config
-
-    cfg = load_config(PAPER_EXAMPLE_YAML)
+    monitor used to report barrier_respected = true without checking. Here the test plays plant and trigger:
+    it publishes the profile, the decision and its acknowledgement, and the two statuses the monitor
+    waits for."""
     x = np.linspace(0, 1, 201)
     u0 = 10 * x**2 * (x - 1) ** 2
-    U0 = float(cfg.design().kernels.k @ (u0 * np.r_[0.5, np.ones(199), 0.5] / 200))  # any U: the monitor recomputes
+    epoch, n = 1_765_000_000_000, 50
     graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2, "trigger.robust": True})
     monitor = graph.start("monitor")
     watcher = StatusWatcher(domain_id)
@@ -122,17 +121,20 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
         prof = node.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
         inp = node.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                     ms.BOUNDARY_INPUT.qos_profile())
+        ack = node.create_publisher(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, ms.APPLIED_INPUT.qos_profile())
         diag = node.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, ms.DIAGNOSTICS.qos_profile())
         _wait_status(watcher, "pbetc/monitor", lambda v: v.get("profile_publishers", 0) >= 1
-                     and prof.get_subscription_count() >= 1 and inp.get_subscription_count() >= 1
-                     and diag.get_subscription_count() >= 1, 30, "the monitor matched on every topic", [monitor])
-        n = 50
-        inp.publish(ms.encode_boundary_input(0.0, U0, 0))
+                     and all(p.get_subscription_count() >= 1 for p in (prof, inp, ack, diag)), 30,
+                     "the monitor matched on every topic", [monitor])
+        inp.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))
+        ack.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))  # applied at once
         for i in range(n):
-            prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above e^{-b*t} V0
-        status = ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {"t": (n - 1) * 0.001, "updates": 1,
-                                                                         "V": 1.0, "W": 0.0}, (n - 1) * 0.001)
-        diag.publish(status)
+            prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above the barrier
+        t_end = (n - 1) * 0.001
+        diag.publish(ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {
+            "t": t_end, "epoch": epoch, "loop_start_t": 0.0, "last_j": 0}, t_end))
+        diag.publish(ms.encode_status("pbetc/plant", ms.LEVEL_OK, "fake", {
+            "sim_time": t_end, "held_epoch": epoch, "held_j": 0}, t_end))
         _wait_status(watcher, "pbetc/monitor", lambda v: v.get("processed", 0) >= n, 30,
                      "the monitor to process every sample", [monitor])
     finally:
@@ -141,4 +143,5 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
     assert code == 0
     s = monitor.summary()
     assert s["barrier_violations"] > 0 and s["barrier_respected"] is False, s
+    assert s["worst_V_over_barrier"] > 1 and s["epochs"] == 1
     assert "exceeds the barrier" in monitor.output()

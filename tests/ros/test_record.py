@@ -97,7 +97,8 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"trigger.strategy": "p-cetc",
                                                                "loop.telemetry_period": 0.2}) as graph:
         monitor = graph.start("monitor", name="monitor_replay")  # the bag holds the live monitor's status
-        sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
+        sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input",
+                                                          "/pbetc/applied_input", "/diagnostics"],
                       wait_for=["monitor_replay"], domain_id=domain_id, timeout=60).sent
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
@@ -141,32 +142,22 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path, domain_id):
     assert repair_bag(bag)["complete"] is True
 
 
-def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id):
-    shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id, shm_guard):
     graph, recorder = _start_recording(tmp_path, domain_id)
-    try:
-        with graph:
-            recorder.proc.send_signal(signal.SIGKILL)
-            recorder.proc.wait(10)
-        bag = tmp_path / "bag"
-        assert not (bag / "metadata.yaml").exists()
-        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", str(bag)], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.returncode == 2 and "repair" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "bag", "repair", str(bag)],
-                              capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 0, proc.stderr
-        assert "recovered" in proc.stdout
-        result = analyze_bag(bag)
-        assert result["topics"]["/pbetc/profile"]["count"] > 0
-    finally:
-        # SIGKILL leaves Fast DDS shared-memory files behind: remove the ones this test created
-        for name in (set(os.listdir("/dev/shm")) - shm_before) if shm_before is not None else ():
-            if name.startswith(("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_")):
-                try:
-                    os.remove(os.path.join("/dev/shm", name))
-                except OSError:
-                    pass
+    with graph:
+        recorder.proc.send_signal(signal.SIGKILL)
+        recorder.proc.wait(10)
+    bag = tmp_path / "bag"
+    assert not (bag / "metadata.yaml").exists()
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", str(bag)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "repair" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "bag", "repair", str(bag)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "recovered" in proc.stdout
+    result = analyze_bag(bag)
+    assert result["topics"]["/pbetc/profile"]["count"] > 0
 
 
 def test_bag_times_are_receive_and_source_timestamps(recorded):

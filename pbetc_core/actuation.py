@@ -1,0 +1,234 @@
+"""Networked actuation: an event trigger whose updates act only when the plant acknowledges them.
+
+In the paper (and in :func:`pbetc_core.simulate.simulate`) the update U_j acts from its event time
+t_j on. Across a network the plant applies U_j when it arrives, at t_a >= t_j, and runs on the old
+input meanwhile. :class:`ActuatedTrigger` keeps m and Gamma honest about that: in d = U - int k u
+(dt) it uses the input the plant holds (the one it acknowledged on ``pbetc/applied_input``), not
+the one decided, so the actuation delay shows up in m (ggl) and Gamma (mgw) instead of being
+assumed away. While an update is pending (decided, not yet acknowledged) no further event is
+decided: the trigger resends instead (the ROS node does, on a wall-clock timeout). An
+acknowledgement usually arrives after the trigger has processed samples past t_a with the old
+input; the samples since the event are kept, and m is re-integrated from t_a with the new input
+(:meth:`ActuatedTrigger.acknowledge`). The monitor recomputes the same m from the same
+acknowledgements with :class:`pbetc_core.lyapunov.PerformanceTracker` (``observe(..., applied=U)``).
+
+Rules across a gap in the sample stream (samples lost in the network, or a silent plant), per family:
+
+* **CETC** checks Gamma only at the samples it receives. A gap of length g after a sample where
+  d, m, W were known is covered if g <= tau (mdt) and Gamma~ with period g (tildeGqwrefa) was <= 0
+  there: by (ineq) Gamma stayed <= 0 through the gap (the PETC argument, with h = g; it needs (qptya)).
+  Otherwise nothing is guaranteed for the gap, and the trigger updates at the first sample after it
+  (a forced event), so that the guarantee holds again from there on.
+* **PETC** checks at t = n h; a missing check sample is a missed check. The last check covered
+  [t_k, t_k + h] by (ineq); the gap is covered by the same bound with g = t_next - t_k if g <= tau,
+  else the trigger updates at the first check instant it receives after the gap.
+* **STC** needs only the sample at its scheduled time t_{j+1} (stss). If that sample is missing the
+  update happens at the first sample after it; between t_{j+1} and that sample nothing is guaranteed
+  (reported as a late update, no forced event: the schedule already asks for the update).
+
+A forced event counts as an update, so a long outage costs one extra update, never an event storm.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .lyapunov import PerformanceState, Samples
+from .strategy import Family
+from .triggers import EventTrigger, PerformanceBarrierPETC
+
+__all__ = ["Decision", "ActuatedTrigger", "GapStats"]
+
+_TIME_TOL = 1e-9  # relative tolerance when matching sample times
+
+
+@dataclass(frozen=True)
+class Decision:
+    """An update to send: event j of this trigger at sample time t, U_j = int k u there (etcla)."""
+
+    t: float
+    U: float
+    j: int
+    forced: bool = False  # decided by a gap rule, not by Gamma
+
+
+@dataclass
+class GapStats:
+    """What the gap rules decided."""
+
+    gaps: int = 0
+    covered: int = 0        # the bound (ineq) covered the gap: nothing to do
+    forced_events: int = 0  # an update restored the guarantee after an uncovered gap
+    late_updates: int = 0   # STC: the scheduled sample was missing, the update came later
+    longest_late_s: float = 0.0
+    while_pending: int = 0  # gaps while an update was in flight (no decision possible then)
+
+
+@dataclass
+class _History:
+    """Samples processed since the pending event, with the state after each (for re-integration)."""
+
+    samples: list[Samples] = field(default_factory=list)
+    states: list[tuple[float, float, float, float, tuple[float, float]]] = field(default_factory=list)
+
+
+class ActuatedTrigger:
+    """An :class:`EventTrigger` whose updates take effect when the plant says so.
+
+    ``held_U`` is the input the plant holds when this trigger starts (0 for a fresh plant, or the
+    acknowledged input of a previous trigger: the latched ``pbetc/applied_input``).
+    ``max_history`` bounds the samples kept while an update is pending (beyond it, an acknowledgement
+    older than the kept samples is applied at the oldest one kept, and counted in ``approximated``).
+    """
+
+    def __init__(self, trigger: EventTrigger, held_U: float = 0.0, max_history: int = 600_000) -> None:
+        self.trigger = trigger
+        self.held_U = float(held_U)
+        self.pending: Decision | None = None
+        self.applied: list[tuple[int, float]] = []  # (j, t_a) per acknowledged update
+        self.gap_stats = GapStats()
+        self.rewinds = 0
+        self.approximated = 0
+        self.max_history = max_history
+        self._history = _History()
+        self._scheduled: tuple[float, float] | None = None  # (t_a, U) acknowledged ahead of its sample
+        self._last: tuple[float, float, float] | None = None  # d, m, W at the last sample
+        self._force_next = False
+        self.start_t: float | None = None  # the sample the barrier started at
+
+    @property
+    def state(self) -> PerformanceState:
+        return self.trigger.state
+
+    @property
+    def updates(self) -> int:
+        return self.trigger.updates
+
+    def start(self, s0: Samples) -> Decision:
+        """The first sample: a new barrier from the V seen there (asf) and the event j = 0."""
+        U0 = self.trigger.start(s0)
+        self.start_t = float(s0.t[0])
+        self.state.apply_input(self.held_U, s0)
+        return self._decided(s0, U0, forced=False)
+
+    def _decided(self, s: Samples, U: float, forced: bool) -> Decision:
+        decision = Decision(float(s.t[0]), float(U), self.trigger.updates - 1, forced)
+        self.pending = decision
+        self._history = _History([s], [self.state.snapshot()])
+        self._remember(s)
+        return decision
+
+    def _remember(self, s: Samples) -> None:
+        st = self.state
+        self._last = (st.U - float(s.ku[0]), st.m, st.W)
+
+    def _gap_covered(self, gap: float) -> bool:
+        """(ineq) with period ``gap`` from the last sample before it (see the module docstring)."""
+        if self._last is None or gap > self.trigger.design.tau:
+            return False
+        d, m, W = self._last
+        return bool(self.state.gamma_ahead(np.array([d]), np.array([m]), np.array([W]), gap)[0] <= 0)
+
+    def process(self, s: Samples, gap: float = 0.0) -> Decision | None:
+        """One sample (length-1 ``s``); ``gap``: simulation seconds since the previous received sample, if
+        samples were missed before this one (0 otherwise). Returns the update to send, if any."""
+        fam = self.trigger.family
+        if gap > 0:
+            self._on_gap(s, gap, fam)
+        if self.pending is not None:
+            self._advance_held(s)
+            return None
+        trig = self.trigger
+        if self._force_next and (not isinstance(trig, PerformanceBarrierPETC) or bool(trig.is_check_instant(s.t)[0])):
+            self._force_next = False
+            self.gap_stats.forced_events += 1
+            self.trigger.force(s)
+            U = self.state.U
+            self.state.apply_input(self.held_U, s)
+            return self._decided(s, U, forced=True)
+        res = self.trigger.process(s)
+        if res.event:
+            U = self.state.U
+            self.state.apply_input(self.held_U, s)
+            return self._decided(s, U, forced=False)
+        self._remember(s)
+        return None
+
+    def _on_gap(self, s: Samples, gap: float, fam: Family) -> None:
+        g = self.gap_stats
+        g.gaps += 1
+        if self.pending is not None:
+            g.while_pending += 1
+            return
+        if fam is Family.STC:
+            scheduled = self.trigger.next_event_time()
+            if scheduled is not None and scheduled < float(s.t[0]) - gap / 2:
+                g.late_updates += 1
+                g.longest_late_s = max(g.longest_late_s, float(s.t[0]) - scheduled)
+            return
+        if self._gap_covered(gap):
+            g.covered += 1
+        else:
+            self._force_next = True
+
+    def _advance_held(self, s: Samples) -> None:
+        """Integrate m through one sample with the input the plant holds; no decision while pending."""
+        st = self.state
+        d, m, W, g = st.advance(s)
+        st.commit(s, 0, m, W, g, update=False)
+        self._apply_scheduled(s)
+        if self.pending is not None:
+            h = self._history
+            h.samples.append(s)
+            h.states.append(st.snapshot())
+            if len(h.samples) > self.max_history:
+                del h.samples[0], h.states[0]
+        self._remember(s)
+
+    def _apply_scheduled(self, s: Samples) -> None:
+        if self._scheduled is None:
+            return
+        t_a, U = self._scheduled
+        if float(s.t[0]) >= t_a * (1 - _TIME_TOL) - _TIME_TOL:
+            self._scheduled = None
+            self.state.apply_input(U, s)
+            self._settle(U)
+
+    def _settle(self, U: float) -> None:
+        self.held_U = U
+        self.pending = None
+        self._history = _History()
+
+    def acknowledge(self, j: int, t_applied: float) -> bool:
+        """The plant applied update ``j`` at simulation time ``t_applied``; True if it settled the pending one.
+
+        If samples after ``t_applied`` were already processed with the old input, m is re-integrated from
+        ``t_applied`` on with the new one (no decisions are taken on those samples: they were taken, or
+        withheld, when the samples arrived).
+        """
+        p = self.pending
+        if p is None or j != p.j:
+            return False
+        self.applied.append((j, float(t_applied)))
+        st = self.state
+        if t_applied > st.t * (1 + _TIME_TOL) + _TIME_TOL:  # ahead of the samples seen so far
+            self._scheduled = (float(t_applied), p.U)
+            return True
+        h = self._history
+        times = np.array([float(s.t[0]) for s in h.samples])
+        k = int(np.searchsorted(times, t_applied * (1 + _TIME_TOL) + _TIME_TOL, side="right")) - 1
+        if k < 0:  # older than every sample kept
+            k = 0
+            self.approximated += 1
+        st.restore(h.states[k])
+        st.apply_input(p.U, h.samples[k])
+        later = h.samples[k + 1:]
+        if later:
+            self.rewinds += 1
+        for s in later:
+            d, m, W, g = st.advance(s)
+            st.commit(s, 0, m, W, g, update=False)
+        self._remember(later[-1] if later else h.samples[k])
+        self._settle(p.U)
+        return True

@@ -1,0 +1,111 @@
+"""ActuatedTrigger: updates that act when the plant acknowledges them, and the gap rules."""
+import numpy as np
+import pytest
+
+from pbetc_core import ProfileFunctionals
+from pbetc_core.actuation import ActuatedTrigger
+from pbetc_core.lyapunov import PerformanceTracker
+from pbetc_core.model import PlantModel
+from tests.helpers import paper_scenario
+
+DT = 0.001
+
+
+def closed_loop(strategy, c, horizon, apply_after, ack_after, drop=()):
+    """Plant stepped with the input it holds; an update decided at sample n is applied at sample
+    n + apply_after and acknowledged to the trigger after sample n + apply_after + ack_after.
+    ``drop``: sample indices the trigger never sees. Returns the trigger, the applied (t_a, U) history,
+    the samples and the trigger's m after each processed sample."""
+    sc = paper_scenario(strategy, c)
+    F, model = ProfileFunctionals(sc.design), PlantModel(sc.design.plant, sc.dt)
+    act = ActuatedTrigger(sc.make_trigger())
+    u = np.array(sc.u0)
+    held, applied, rows, m_trace = 0.0, [], [], []
+    to_apply, to_ack = {}, {}  # sample index -> (j, U) / (j, t_a)
+    prev_seen = 0
+    for n in range(int(round(horizon / DT)) + 1):
+        if n:
+            u = model.step(u, held)
+        s = F(n * DT, u)
+        rows.append(s)
+        if n not in drop:
+            gap = (n - prev_seen) * DT if n - prev_seen > 1 else 0.0
+            decision = act.start(s) if n == 0 else act.process(s, gap=gap)
+            prev_seen = n
+            if decision is not None:
+                to_apply[n + apply_after] = (decision.j, decision.U)
+        if n in to_apply:  # the plant applies it from this sample on: t_a = n dt
+            j, U = to_apply.pop(n)
+            held = U
+            applied.append((n * DT, U))
+            to_ack[n + ack_after] = (j, n * DT)
+        if n in to_ack:
+            act.acknowledge(*to_ack.pop(n))
+        m_trace.append((n, act.state.m))
+    return act, applied, rows, m_trace
+
+
+def test_zero_delay_acknowledgements_reproduce_the_ideal_trigger():
+    act, applied, rows, _ = closed_loop("p-cetc", 1.0, 12.0, apply_after=0, ack_after=0)
+    sc = paper_scenario("p-cetc", 1.0)
+    ideal = sc.make_trigger()
+    F, model = ProfileFunctionals(sc.design), PlantModel(sc.design.plant, sc.dt)
+    u = np.array(sc.u0)
+    ideal.start(F(0.0, u))
+    for n in range(1, len(rows)):
+        u = model.step(u, ideal.U)
+        ideal.process(F(n * DT, u))
+    assert [t for t, _ in act.trigger.events] == pytest.approx([t for t, _ in ideal.events], abs=1e-12)
+    assert act.state.m == pytest.approx(ideal.state.m, rel=1e-12)
+    assert act.rewinds == 0 and len(applied) == act.updates
+
+
+@pytest.mark.parametrize("apply_after, ack_after", [(20, 0), (20, 15), (3, 40)])
+def test_m_integrates_the_input_the_plant_really_holds(apply_after, ack_after):
+    """The trigger's m equals a tracker fed the applied times (the monitor's computation), sample by sample,
+    however late the acknowledgement arrives (re-integration from t_a)."""
+    act, applied, rows, m_trace = closed_loop("p-cetc", 1.0, 12.0, apply_after, ack_after)
+    assert act.updates >= 2 and len(applied) == act.updates
+    tracker = PerformanceTracker(act.trigger.design, act.trigger.c)
+    at = {round(t / DT): U for t, U in applied}
+    ms = [tracker.observe(s, applied=at.get(n, 0.0 if n == 0 else None))[2] for n, s in enumerate(rows)]
+    final = {n: m for n, m in m_trace}
+    # settled samples (no update in flight) carry the re-integrated m of the tracker exactly
+    n_last = len(rows) - 1
+    assert final[n_last] == pytest.approx(ms[n_last], rel=1e-12)
+    if ack_after:
+        assert act.rewinds >= 1
+    # the delay is not assumed away: the ideal loop integrates a different m
+    ideal = PerformanceTracker(act.trigger.design, act.trigger.c)
+    ev = {round(t / DT) for t, _ in act.trigger.events}
+    m_ideal = [ideal.observe(s, update=n in ev)[2] for n, s in enumerate(rows)]
+    assert abs(m_ideal[n_last] - ms[n_last]) > 1e-9 * abs(ms[n_last])
+
+
+def test_no_second_event_while_an_update_is_pending():
+    act, applied, _, _ = closed_loop("p-cetc", 1.0, 8.0, apply_after=400, ack_after=0)
+    events = [t for t, _ in act.trigger.events]
+    assert all(b - a >= 0.4 - 1e-9 for a, b in zip(events, events[1:]))  # nothing decided in flight
+
+
+def test_gap_rules_cover_short_gaps_force_one_update_after_long_ones_and_never_storm():
+    # a 5 ms gap shortly after t = 0 is covered by (ineq); a 2 s silence is not: one forced update
+    short = closed_loop("p-cetc", 1.0, 3.0, 0, 0, drop=set(range(101, 105)))[0]
+    assert short.gap_stats.gaps == 1 and short.gap_stats.covered == 1 and short.gap_stats.forced_events == 0
+    long = closed_loop("p-cetc", 1.0, 6.0, 0, 0, drop=set(range(1001, 3001)))[0]
+    assert long.gap_stats.gaps == 1 and long.gap_stats.forced_events == 1
+    t_forced = [d for d in long.trigger.events if abs(d[0] - 3.001) < 1e-9]
+    assert t_forced, long.trigger.events
+    # PETC: a missed check forces the update at the next check instant it receives
+    petc = closed_loop("p-petc", 1.0, 3.0, 0, 0, drop=set(range(995, 1031)))[0]
+    assert petc.gap_stats.forced_events == 1
+    assert any(abs(t - 1.04) < 1e-9 for t, _ in petc.trigger.events), petc.trigger.events
+
+
+def test_stc_counts_a_late_update_when_its_scheduled_sample_is_missing():
+    ref = closed_loop("p-stc", 0.01, 2.0, 0, 0)[0]
+    t1 = ref.trigger.events[1][0]
+    n1 = round(t1 / DT)
+    late = closed_loop("p-stc", 0.01, 2.0, 0, 0, drop={n1, n1 + 1})[0]
+    assert late.gap_stats.late_updates == 1 and late.gap_stats.forced_events == 0
+    assert late.trigger.events[1][0] == pytest.approx(t1 + 2 * DT)

@@ -1,0 +1,165 @@
+"""Nodes that survive faults, on one host: crash and restart of trigger and plant, a silent plant,
+two namespaced loops on one domain (issue 9). Real processes over real DDS; bounded waits on events."""
+import signal
+import time
+
+import pytest
+
+import msg_schemas as ms
+from pbetc_ros import PAPER_EXAMPLE_YAML
+from pbetc_ros.demo import StatusWatcher
+from pbetc_ros.launch import Graph
+from pbetc_ros.summaries import status_key
+
+PETC = {"trigger.strategy": "p-petc", "trigger.c": 1.0, "loop.sensor_period": 0.01, "loop.telemetry_period": 0.2}
+
+
+def start_loop(graph, record=False, **plant):
+    peers = ["trigger", "monitor"] + (["recorder"] if record else [])
+    nodes = []
+    if record:
+        nodes.append(graph.start("recorder", **{"record.output": str(graph.out / "bag")}))
+    nodes += [graph.start("monitor"), graph.start("trigger"), graph.start("plant", **{"loop.wait_for": peers, **plant})]
+    return nodes
+
+
+def values(watcher, ns, node):
+    return watcher.values(ms.peer_status_name(ns, node))
+
+
+def wait_sim_time(watcher, t, nodes, ns="/", timeout=90):
+    watcher.wait(lambda: values(watcher, ns, "plant").get("sim_time", 0) >= t, timeout,
+                 f"the plant in {ns} to reach t = {t:g} s", nodes)
+
+
+def kill(node):
+    node.proc.send_signal(signal.SIGKILL)
+    node.proc.wait(10)
+
+
+def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id, shm_guard):
+    """The plant keeps its last input (never zero, never an older one); the new trigger starts a new epoch
+    with an event at its first sample and a fresh barrier; the monitor reports the outage and judges the
+    barrier per epoch, respected from the restart on."""
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+        monitor, trigger, plant = start_loop(graph)
+        watcher = StatusWatcher(domain_id)
+        try:
+            wait_sim_time(watcher, 20.0, [monitor, trigger, plant])
+            kill(trigger)
+            old = trigger.summary()
+            held = values(watcher, "/", "plant")
+            watcher.wait(lambda: values(watcher, "/", "monitor").get("trigger_outages", 0) >= 1, 30,
+                         "the monitor to notice that the trigger is gone", [monitor, plant])
+            t_kill = values(watcher, "/", "plant")["sim_time"]
+            new = graph.start("trigger", label="trigger_restarted")
+            watcher.wait(lambda: values(watcher, "/", "plant").get("held_epoch", 0) > held.get("held_epoch", 0)
+                         and values(watcher, "/", "monitor").get("epochs", 0) >= 2, 60,
+                         "the plant to apply the new epoch's first input", [monitor, new, plant])
+            wait_sim_time(watcher, t_kill + 30.0, [monitor, new, plant])
+        finally:
+            watcher.close()
+        assert graph.stop() == {"monitor": 0, "trigger": -signal.SIGKILL, "plant": 0, "trigger_restarted": 0}
+    p, m, t2 = plant.summary(), monitor.summary(), new.summary()
+    applied = [r for r in p["inputs"] if r["outcome"] == "applied"]
+    keys = [(r["epoch"], r["j"]) for r in applied]
+    assert keys == sorted(keys) and len(set(keys)) == len(keys)  # strictly increasing: never an older input
+    assert all(r["U"] != 0.0 for r in applied)
+    assert t2["epoch"] > max(e for e, _ in keys if e != t2["epoch"])
+    first_new = next(r for r in applied if r["epoch"] == t2["epoch"])
+    assert first_new["j"] == 0 and first_new["t_j"] == pytest.approx(t2["first_sample_t"])
+    assert m["epochs"] == 2 and m["trigger_outages"] == 1 and m["trigger_outage_s"] > 0
+    assert m["open_loop_s"] >= m["trigger_outage_s"]
+    assert m["barrier_violations_by_epoch"].get(str(t2["epoch"]), 0) == 0
+    assert old is None  # a SIGKILLed trigger writes no summary; the plant's and monitor's records tell the story
+
+
+def test_plant_silence_is_stale_and_resuming_is_no_event_storm(tmp_path, domain_id):
+    """SIGSTOP of the plant: trigger and monitor report STALE within their timeout; on SIGCONT the plant
+    catches up and the loop goes on with at most one forced update, never a storm."""
+    params = {**PETC, "loop.real_time_factor": 5.0, "loop.silence_timeout": 0.5}
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, params) as graph:
+        monitor, trigger, plant = start_loop(graph)
+        watcher = StatusWatcher(domain_id)
+        try:
+            wait_sim_time(watcher, 10.0, [monitor, trigger, plant])
+            before = values(watcher, "/", "trigger")["updates"]
+            plant.proc.send_signal(signal.SIGSTOP)
+            stopped = time.monotonic()
+            try:
+                watcher.wait(lambda: watcher.latest.get("pbetc/trigger", {}).get("level") == ms.LEVEL_STALE
+                             and watcher.latest.get("pbetc/monitor", {}).get("level") == ms.LEVEL_STALE, 10,
+                             "trigger and monitor to report STALE", [monitor, trigger])
+                stale_after = time.monotonic() - stopped
+                time.sleep(1.0)  # the plant stays silent a while longer: nothing to wait for, a fault to inject
+            finally:
+                plant.proc.send_signal(signal.SIGCONT)
+            t_resume = values(watcher, "/", "plant")["sim_time"]
+            wait_sim_time(watcher, t_resume + 10.0, [monitor, trigger, plant])
+            watcher.wait(lambda: watcher.latest.get("pbetc/trigger", {}).get("level") != ms.LEVEL_STALE, 10,
+                         "the trigger to leave STALE", [trigger])
+            after = values(watcher, "/", "trigger")
+        finally:
+            watcher.close()
+    assert stale_after < 0.5 + 2 * 0.2 + 2.0  # the timeout, two status periods and discovery slack
+    assert after["updates"] - before <= 3, after  # a resumed plant is not an event storm
+    assert after["forced_events"] <= 1
+
+
+def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id, shm_guard):
+    """Kill the plant and start another: the latched input reaches it before its clock starts (not at the
+    next event, which can be seconds away), and the trigger starts a new loop on the new plant's samples."""
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+        monitor, trigger, plant = start_loop(graph)
+        watcher = StatusWatcher(domain_id)
+        try:
+            wait_sim_time(watcher, 15.0, [monitor, trigger, plant])
+            last = values(watcher, "/", "trigger")["last_j"]
+            kill(plant)
+            plant2 = graph.start("plant", label="plant_restarted", **{"loop.wait_for": ["trigger", "monitor"]})
+            watcher.wait(lambda: values(watcher, "/", "trigger").get("plant_restarts", 0) >= 1, 60,
+                         "the trigger to see the restarted plant", [monitor, trigger, plant2])
+            wait_sim_time(watcher, 5.0, [monitor, trigger, plant2])
+        finally:
+            watcher.close()
+    p2 = plant2.summary()
+    first = p2["inputs"][0]
+    assert first["j"] == last and first["outcome"] == "applied"  # the trigger's acting input, latched
+    assert first["received_wall"] - p2["clock_started_wall"] < 3.0
+    assert first["applied_t"] == 0.0
+
+
+def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_id):
+    graphs = {ns: Graph(tmp_path / ns.strip("/"), str(PAPER_EXAMPLE_YAML), domain_id,
+                        {**PETC, "loop.real_time_factor": 5.0, "loop.horizon": 20.0}, namespace=ns)
+              for ns in ("/line_a", "/line_b")}
+    watcher = StatusWatcher(domain_id)
+    try:
+        nodes = {ns: start_loop(g, record=True) for ns, g in graphs.items()}
+        everything = [n for ns in nodes for n in nodes[ns]]
+        for ns in graphs:
+            watcher.wait(lambda ns=ns: bool(values(watcher, ns, "plant").get("finished")), 90,
+                         f"the plant in {ns} to reach the horizon", everything)
+        for ns in graphs:
+            watcher.wait(lambda ns=ns: values(watcher, ns, "recorder").get(
+                status_key("received", f"{ns}/pbetc/profile"), 0) >= 2001, 30, f"the recorder in {ns}", everything)
+    finally:
+        watcher.close()
+        for g in graphs.values():
+            g.stop()
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    for ns, (recorder, monitor, trigger, plant) in nodes.items():
+        t, p = trigger.summary(), plant.summary()
+        assert t["updates"] == p["boundary_input_received"] == monitor.summary()["updates"], ns
+        assert p["profile_messages_sent"] == 2001 and t["samples"] == 2001
+        with AnyReader([graphs[ns].out / "bag"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            topics = {c.topic for c in reader.connections}
+            other = "/line_b" if ns == "/line_a" else "/line_a"
+            assert not [tp for tp in topics if tp.startswith(other)], topics
+            assert f"{ns}/pbetc/profile" in topics
+            epochs = {reader.deserialize(raw, c.msgtype).vector.z for c, _, raw in
+                      reader.messages(connections=[c for c in reader.connections
+                                                   if c.topic == f"{ns}/pbetc/boundary_input"])}
+            assert epochs == {float(t["epoch"])}  # only its own trigger's inputs
