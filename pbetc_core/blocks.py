@@ -27,16 +27,19 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import OrderedDict
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
-from threadpoolctl import threadpool_limits
+from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
 from .lyapunov import ProfileFunctionals, Samples
 from .model import PlantModel
 from .triggers import EventTrigger
 
 __all__ = ["BlockPlant", "run_blocks"]
+
+Block = tuple[int, float, np.ndarray, float, int, float]
+"""(start sample, input U, older deviation b, earlier step s1, its age L1, step s): see :meth:`BlockPlant.evaluate`."""
 
 ROUNDING = 1e-18
 """Modes contributing less than this, relative to the state's size, are dropped."""
@@ -55,7 +58,8 @@ class BlockPlant:
     modal state at its start is U f + a + s f.
     """
 
-    def __init__(self, model: PlantModel, functionals: ProfileFunctionals, stride: int = 1, head: int = 128):
+    def __init__(self, model: PlantModel, functionals: ProfileFunctionals, stride: int = 1,
+                 head: int = 128) -> None:
         mp = model.modal()
         self.modal = mp
         P = mp.from_modal  # u[first:] = P z
@@ -80,11 +84,12 @@ class BlockPlant:
         self.step_scalars = np.column_stack([self.step @ self.lin, np.einsum("ij,ij->i", self.step, self.step),
                                              np.einsum("ij,ij->i", GF, self.step)])
         # [n, p] = F_n . F_p, F_n^T G F_p for n <= head: two steps, p - n samples apart
-        self.step_pairs = np.stack([self.step[: self.head + 1] @ self.step.T, GF[: self.head + 1] @ self.step.T], axis=2)
+        first = self.step[: self.head + 1]
+        self.step_pairs = np.stack([first @ self.step.T, GF[: self.head + 1] @ self.step.T], axis=2)
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
-        self._layouts: dict = {}
+        self._layouts: dict[int, tuple[np.ndarray, ...]] = {}
 
     _cache: "OrderedDict[bytes, BlockPlant]" = OrderedDict()
     CACHE_SIZE = 4
@@ -163,9 +168,10 @@ class BlockPlant:
                                                        self._floor(U[longer], Bl, S1l, Sl))
         return rows[:, np.arange(Lmax) < L[:, None]]
 
-    def _floor(self, U, b, s1, s):
+    def _floor(self, U: Any, b: np.ndarray, s1: Any, s: Any) -> Any:
         """The size below which a mode's contribution is dropped."""
-        return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + np.sqrt(np.einsum("...j,...j->...", b, b)))
+        size = np.sqrt(np.einsum("...j,...j->...", b, b))
+        return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + size)
 
     def _power_table(self, m: int, columns: np.ndarray) -> np.ndarray:
         """Rows 1, r_i^n, (r_i r_k)^n (see :meth:`_tail_layout`) for m modes at sample offsets ``columns``."""
@@ -175,7 +181,7 @@ class BlockPlant:
         rates[pair_rows] = self.log_r[i] + self.log_r[k]
         return np.exp(np.outer(rates, columns))
 
-    def _coefficients(self, U, c, m):
+    def _coefficients(self, U: np.ndarray, c: np.ndarray, m: int) -> np.ndarray:
         """(k, 4, rows): the rows' coefficients on 1, c_i r_i^n and c_i c_k (r_i r_k)^n (z_n = U f + r^n c)."""
         lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
         C = np.zeros((len(U), 4, 1 + m * (m + 3) // 2))
@@ -186,7 +192,8 @@ class BlockPlant:
         C[:, 2, diagonal] = c * c
         return C
 
-    def _head(self, U, B, S1, L1, S, lo, L):
+    def _head(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray, lo: int,
+              L: np.ndarray) -> np.ndarray:
         """Rows (4, k, n) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
 
         The deviation r^n e = r^n b + s1 F_{n+L1} + s F_n: the steps' parts from the
@@ -212,13 +219,14 @@ class BlockPlant:
                 + 2 * (Sc * S1c) * self.step_pairs[n, later])
         k0, p0, f0, w0 = self.rest
         Uc = U[:, None]
-        return np.stack([Uc * k0 + lin[..., 0], Uc * p0 + lin[..., 1], Uc * Uc * f0 + 2 * Uc * lin[..., 2] + quad[..., 0],
+        return np.stack([Uc * k0 + lin[..., 0], Uc * p0 + lin[..., 1],
+                         Uc * Uc * f0 + 2 * Uc * lin[..., 2] + quad[..., 0],
                          Uc * Uc * w0 + 2 * Uc * lin[..., 3] + quad[..., 1]])
 
     TAIL_LENGTH, TAIL_MODES = 4096, 20
     """Past the head, segments of up to TAIL_LENGTH samples read a table of powers on the first TAIL_MODES modes."""
 
-    def _tail_layout(self, m: int) -> tuple:
+    def _tail_layout(self, m: int) -> tuple[np.ndarray, ...]:
         """Rows of the power table: 1, then for each mode i: r_i^j and (r_i r_k)^j for k <= i.
 
         With m modes the first 1 + m (m + 3)/2 rows hold every power a segment needs, so
@@ -233,7 +241,7 @@ class BlockPlant:
             self._layouts[m] = (lin_rows, pair_rows, i, k, pair_rows[i == k], np.where(i == k, 1.0, 2.0) * self.G[i, k])
         return self._layouts[m]
 
-    def _tail_table(self) -> tuple:
+    def _tail_table(self) -> tuple[int, np.ndarray]:
         if not hasattr(self, "_tail"):
             M = min(self.TAIL_MODES, len(self.f))
             table = self._power_table(M, np.arange(self.TAIL_LENGTH))
@@ -241,7 +249,7 @@ class BlockPlant:
             self._tail = (M, table)
         return self._tail
 
-    def _direct(self, U, E, lo, L, floor):
+    def _direct(self, U: np.ndarray, E: np.ndarray, lo: int, L: int, floor: np.ndarray) -> np.ndarray:
         """Rows (4, k, n) for deviations E[k] at samples lo <= n < lo + L, L <= TAIL_LENGTH.
 
         Past the head few modes are left. With c = r^lo e on the m kept modes, the rows
@@ -262,7 +270,7 @@ class BlockPlant:
         """r^n e: a deviation after n samples."""
         return e * (self.powers[n] if n < len(self.powers) else np.exp(self.log_r * n))
 
-    def next_block(self, block: tuple, L: int, U_new: float | None = None) -> tuple:
+    def next_block(self, block: Block, L: int, U_new: float | None = None) -> Block:
         """The block that starts with an event L samples into ``block`` setting the input U_new.
 
         Blocks are (start sample, U, b, s1, L1, s), deviation b + s1 F_L1 + s f at the start
@@ -282,7 +290,7 @@ class BlockPlant:
         return (start + L, U_new, older + s * self.decay(self.f, L), 0.0, 0, U - U_new)
 
 
-def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec, u0: np.ndarray,
+def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: Any, u0: np.ndarray,
                n_samples: int, stride: int, period: float,
                progress: Callable[[float], None] | None = None, *, head: int = 128, max_chunk: int = 16384,
                max_ahead: int = 64) -> None:
@@ -302,7 +310,9 @@ def run_blocks(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
         _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, max_chunk, max_ahead)
 
 
-def _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, max_chunk, max_ahead) -> None:
+def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: Any, u0: np.ndarray, n_samples: int,
+         stride: int, period: float, progress: Callable[[float], None] | None, head: int, max_chunk: int,
+         max_ahead: int) -> None:
     bp = BlockPlant.cached(model, F, stride, head)
     U = trigger.U
     block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
@@ -314,7 +324,8 @@ def _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, 
         known = trigger.next_event_time()
         lo = k + 1
         if known is None:
-            hi = guess if k < guess else k + min(max(k // 4, head), max_chunk)  # a little past the last dwell, then +25%
+            # a little past the last dwell, then by 25%
+            hi = guess if k < guess else k + min(max(k // 4, head), max_chunk)
         elif math.isfinite(known):
             hi = math.ceil(known / period - 1e-9) - start
         else:  # no further event scheduled
@@ -323,8 +334,9 @@ def _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, 
         out = bp.evaluate(*block[1:], lo, hi + 1)
         blocks, ends = [block], [hi - k]
         before = trigger.expected_interval() if known is not None and hi < left else None
-        if before is not None and ahead > 1 and math.isfinite(before):
-            lengths, when, at, interval = [], known, start + hi, before
+        if known is not None and before is not None and ahead > 1 and math.isfinite(before):
+            lengths: list[int] = []
+            when, at, interval = known, start + hi, before
             while len(lengths) < ahead - 1:  # guessed event samples: the interval, growing as lately
                 interval *= growth
                 when += interval
@@ -339,7 +351,8 @@ def _run(model, F, trigger, rec, u0, n_samples, stride, period, progress, head, 
                     blocks.append(bp.next_block(blocks[-1], L))
                     L = n
                 chain = blocks[1:]
-                more = bp.evaluate_many(*(np.array([c[i] for c in chain]) for i in range(1, 6)), np.array(lengths))
+                U_, B_, S1_, L1_, S_ = (np.array([c[i] for c in chain]) for i in range(1, 6))
+                more = bp.evaluate_many(U_, B_, S1_, L1_, S_, np.array(lengths))
                 out = np.concatenate([out, more], axis=1)
                 ends = list(np.cumsum([hi - k] + lengths))
                 out[0, np.array(ends[:-1]) - 1] = [c[1] for c in chain]  # int k u at each guessed event: the next input

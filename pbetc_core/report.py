@@ -2,42 +2,44 @@
 from __future__ import annotations
 
 import math
-import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from .config import Config
-from .design import DesignWarning
 from .paper import FIGURE_C, TABLE1_C, TABLE1_PAPER_AVG_DWELL_S
 from .simulate import DEFAULT_ENGINE, SimulationResult, simulate
+from .strategy import Family, Strategy
 
 __all__ = ["run_cell", "table1", "format_table", "figures"]
 
 
-def run_cell(config: Config, family: str, c: float, *, horizon: float, allow_violations: bool = False,
+def run_cell(config: Config, family: Family | str, c: float, *, horizon: float, allow_violations: bool = False,
              engine: str = DEFAULT_ENGINE, progress: Callable[[float], None] | None = None, robust: bool = False,
              sensor_period: float | None = None) -> SimulationResult:
-    """One closed-loop run: ``r-<family>`` for c = 0, ``p-<family>`` otherwise."""
-    strategy = ("r-" if c == 0 else "p-") + family
-    cfg = config.override(**{"trigger.strategy": strategy, "trigger.c": c})
-    plant = cfg.plant()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)  # reported once by the caller
-        design = cfg.design(plant, allow_violations=allow_violations)
-    return simulate(design, cfg.initial_profile(plant), strategy=strategy, c=c, robust=robust, horizon=horizon,
-                    dt=cfg["plant.dt"], engine=engine, progress=progress, sensor_period=sensor_period)
+    """One closed-loop run of Table 1: the regular trigger of ``family`` for c = 0, the performance-barrier one
+    otherwise (Remark 5)."""
+    strategy = Strategy.for_c(family, c, robust)
+    cfg = config.override(**{"trigger.strategy": strategy.name, "trigger.c": c, "trigger.robust": robust})
+    scenario = cfg.scenario(sensor_period=sensor_period, allow_violations=allow_violations)
+    return simulate(scenario, horizon=horizon, engine=engine, progress=progress)
 
 
-def table1(config: Config, *, horizon: float = 500.0, families=("cetc", "petc", "stc"), cs=TABLE1_C,
-           engine: str = DEFAULT_ENGINE, allow_violations: bool = False,
-           progress: Callable[[str, float], None] | None = None) -> list[dict]:
+def _labelled(progress: Callable[[str, float], None] | None, label: str) -> Callable[[float], None] | None:
+    """A per-run progress callback that reports under ``label``."""
+    if progress is None:
+        return None
+    return lambda fraction: progress(label, fraction)
+
+
+def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] = ("cetc", "petc", "stc"),
+           cs: tuple[float, ...] = TABLE1_C, engine: str = DEFAULT_ENGINE, allow_violations: bool = False,
+           progress: Callable[[str, float], None] | None = None) -> list[dict[str, Any]]:
     """Rows {strategy, c, updates, avg_dwell_s, paper_avg_dwell_s, ...} of Table 1."""
     rows = []
     for family in families:
         for c in cs:
-            label = f"{family} c={c:g}"
             res = run_cell(config, family, c, horizon=horizon, engine=engine, allow_violations=allow_violations,
-                           progress=(lambda f, label=label: progress(label, f)) if progress else None)
+                           progress=_labelled(progress, f"{family} c={c:g}"))
             paper = dict(zip(TABLE1_C, TABLE1_PAPER_AVG_DWELL_S[family])).get(c)
             rows.append({
                 "strategy": family, "c": c, "updates": res.updates, "avg_dwell_s": res.avg_dwell_s,
@@ -50,14 +52,17 @@ def table1(config: Config, *, horizon: float = 500.0, families=("cetc", "petc", 
     return rows
 
 
-def format_table(rows: list[dict]) -> str:
+def format_table(rows: list[dict[str, Any]]) -> str:
     """Plain-text Table 1 with the paper's values and the deviation."""
-    lines = [f"{'strategy':8s} {'c':>7s} {'updates':>8s} {'avg dwell [s]':>14s} {'paper [s]':>10s} {'deviation':>10s}  invariants"]
+    lines = [f"{'strategy':8s} {'c':>7s} {'updates':>8s} {'avg dwell [s]':>14s} {'paper [s]':>10s} "
+             f"{'deviation':>10s}  invariants"]
     for r in rows:
         paper = f"{r['paper_avg_dwell_s']:.4f}" if r["paper_avg_dwell_s"] else "-"
         dev = f"{r['relative_deviation']:+.2%}" if r["relative_deviation"] is not None else "-"
-        inv = "ok" if not r["invariant_violations"] else ", ".join(f"{k}:{v}" for k, v in r["invariant_violations"].items())
-        lines.append(f"{r['strategy'].upper():8s} {r['c']:7g} {r['updates']:8d} {r['avg_dwell_s']:14.4f} {paper:>10s} {dev:>10s}  {inv}")
+        bad = r["invariant_violations"]
+        inv = ", ".join(f"{k}:{v}" for k, v in bad.items()) if bad else "ok"
+        lines.append(f"{r['strategy'].upper():8s} {r['c']:7g} {r['updates']:8d} {r['avg_dwell_s']:14.4f} "
+                     f"{paper:>10s} {dev:>10s}  {inv}")
     return "\n".join(lines)
 
 
@@ -75,16 +80,15 @@ def figures(config: Config, out: Path, *, horizon: float = 500.0, allow_violatio
         c = FIGURE_C[family]
         runs = {}
         for cc in (0.0, c):
-            label = f"{family} c={cc:g}"
             runs[cc] = run_cell(config, family, cc, horizon=horizon, allow_violations=allow_violations,
-                                progress=(lambda f, label=label: progress(label, f)) if progress else None)
+                                progress=_labelled(progress, f"{family} c={cc:g}"))
         fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
         name = family.upper()
-        for cc, res, style in ((0.0, runs[0.0], "-"), (c, runs[c], "-")):
+        for cc, res in ((0.0, runs[0.0]), (c, runs[c])):
             tag = f"R-{name}" if cc == 0 else f"P-{name} (c={cc:g})"
             tr = res.traces
-            ax[0, 0].semilogy(tr["t"], np.maximum(tr["V"], 1e-300), style, label=f"$V$ {tag}")
-            ax[0, 1].semilogy(tr["t"], np.maximum(tr["norm_u"], 1e-300), style, label=tag)
+            ax[0, 0].semilogy(tr["t"], np.maximum(tr["V"], 1e-300), label=f"$V$ {tag}")
+            ax[0, 1].semilogy(tr["t"], np.maximum(tr["norm_u"], 1e-300), label=tag)
             ax[1, 0].plot(res.event_times[1:], res.dwell_times, ".", ms=3, label=tag)
             ax[1, 1].step(res.event_times, np.arange(1, res.updates + 1), where="post", label=tag)
         tr = runs[c].traces

@@ -16,13 +16,12 @@ import numpy as np
 
 from .design import TriggerDesign
 from .lyapunov import PerformanceState, Samples
+from .strategy import STRATEGIES, Family, Strategy
 
 __all__ = [
     "STRATEGIES", "EventTrigger", "PerformanceBarrierCETC", "PerformanceBarrierPETC",
     "PerformanceBarrierSTC", "BlockResult", "make_trigger",
 ]
-
-STRATEGIES = ("r-cetc", "p-cetc", "r-petc", "p-petc", "r-stc", "p-stc")
 
 
 @dataclass
@@ -42,9 +41,9 @@ class BlockResult:
 class EventTrigger:
     """Common machinery: m-integration, the held input and the event bookkeeping."""
 
-    family = ""
+    family: Family = Family.CETC
 
-    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> None:
         self.design = design
         self.state = PerformanceState(design, c, robust)
         self.events: list[tuple[float, float]] = []
@@ -66,8 +65,13 @@ class EventTrigger:
         return len(self.events)
 
     @property
+    def strategy(self) -> Strategy:
+        """The strategy this trigger runs; c = 0 is the regular trigger (Remark 5)."""
+        return Strategy.for_c(self.family, self.c, self.robust)
+
+    @property
     def name(self) -> str:
-        return ("p-" if self.c > 0 else "r-") + self.family + ("-robust" if self.robust else "")
+        return str(self.strategy)
 
     @property
     def min_dwell_bound(self) -> float:
@@ -88,11 +92,24 @@ class EventTrigger:
         self._on_event(s0, 0)
         return U
 
-    def _event_mask(self, s: Samples, d, m, W, gamma) -> np.ndarray:
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
     def _on_event(self, s: Samples, index: int) -> None:
         """Hook run after an update at ``s[index]``."""
+
+    def force(self, s: Samples) -> BlockResult:
+        """An update at the first sample of ``s`` whatever Gamma is there (the gap rules of
+        :mod:`pbetc_core.actuation`: a guarantee that lapsed in a gap is restored by an update)."""
+        st = self.state
+        first = s[0]
+        d, m, W, g = st.advance(first)
+        gamma = st.gamma_continuous(d, m, W)
+        st.commit(first, 0, m, W, g, update=True)
+        self.events.append((st.t, st.U))
+        self._on_event(first, 0)
+        return BlockResult(1, True, d, m, W, gamma)
 
     def process(self, s: Samples, ends: Sequence[int] | None = None) -> BlockResult:
         """Consume ``s`` up to and including its first event (or all of it).
@@ -143,9 +160,10 @@ class PerformanceBarrierCETC(EventTrigger):
     Event at the first sample with Gamma = d^2 - gamma m - (c/rho) W > 0 (mgw).
     """
 
-    family = "cetc"
+    family = Family.CETC
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         return gamma > 0
 
 
@@ -155,24 +173,23 @@ class PerformanceBarrierPETC(EventTrigger):
     Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m - (a c/rho) e^{-c h} W.
     """
 
-    family = "petc"
+    family = Family.PETC
 
     @property
     def min_dwell_bound(self) -> float:
         return self.design.h
 
-    def gamma_periodic(self, d, m, W):
-        """(tildeGqwrefa)."""
-        p, c = self.design, self.c
-        return ((p.a + p.gamma * p.rho) * math.exp(p.a * p.h) * d**2 - p.gamma * p.rho * d**2
-                - p.gamma * p.a * m - (p.a * c / p.rho) * math.exp(-c * p.h) * self.state.weight(W))
+    def gamma_periodic(self, d: np.ndarray, m: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """(tildeGqwrefa) with the design's h."""
+        return self.state.gamma_ahead(d, m, W, self.design.h)
 
-    def is_check_instant(self, t) -> np.ndarray:
+    def is_check_instant(self, t: np.ndarray) -> np.ndarray:
         """t = n h (petwq), to within 1e-6 h."""
         ratio = np.asarray(t) / self.design.h
         return np.abs(ratio - np.rint(ratio)) <= 1e-6
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         mask = self.is_check_instant(s.t[: len(d)])
         checks = np.flatnonzero(mask)
         mask[checks] = self.gamma_periodic(d[checks], m[checks], W[checks]) > 0
@@ -184,12 +201,13 @@ class PerformanceBarrierSTC(EventTrigger):
 
     t_{j+1} = t_j + max{tau, tau_check(t_j)} (stss), (cvbsq) with tau_check of (aacbnm).
     The schedule is kept in continuous time; an update happens at the first
-    sample at or after the scheduled time.
+    sample at or after the scheduled time. With H = 0 (u = 0: nothing left to
+    control) the interval is infinite: no further event is scheduled.
     """
 
-    family = "stc"
+    family = Family.STC
 
-    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> None:
         super().__init__(design, c, robust)
         self.scheduled = 0.0
         self.interval: float | None = None
@@ -209,28 +227,33 @@ class PerformanceBarrierSTC(EventTrigger):
         return max(p.tau, tau_check)
 
     def next_event_time(self) -> float | None:
+        """The scheduled time of the next event (``inf`` when none is needed)."""
         return self.scheduled
 
     def expected_interval(self) -> float | None:
         """The last scheduled interval (the schedule changes slowly; :meth:`process` checks every guess)."""
         return self.interval
 
-    def _on_event(self, s, index):
+    def _on_event(self, s: Samples, index: int) -> None:
         base = self.state.t if len(self.events) == 1 else self.scheduled
         self.interval = self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
         self.scheduled = base + self.interval
 
-    def _event_mask(self, s, d, m, W, gamma):
+    def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
+                    gamma: np.ndarray) -> np.ndarray:
         tol = 1e-9 * max(1.0, abs(self.scheduled))
         return s.t[: len(d)] >= self.scheduled - tol
 
 
-_FAMILIES = {"cetc": PerformanceBarrierCETC, "petc": PerformanceBarrierPETC, "stc": PerformanceBarrierSTC}
+_FAMILIES: dict[Family, type[EventTrigger]] = {
+    Family.CETC: PerformanceBarrierCETC, Family.PETC: PerformanceBarrierPETC, Family.STC: PerformanceBarrierSTC}
 
 
-def make_trigger(strategy: str, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> EventTrigger:
-    """Trigger for ``strategy`` in :data:`STRATEGIES`; ``r-*`` forces c = 0."""
-    if strategy not in STRATEGIES:
-        raise ValueError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
-    kind, family = strategy.split("-")
-    return _FAMILIES[family](design, 0.0 if kind == "r" else c, robust)
+def make_trigger(strategy: Strategy | str, design: TriggerDesign, c: float = 1.0,
+                 robust: bool = False) -> EventTrigger:
+    """Trigger for ``strategy`` (a :class:`Strategy` or a name in :data:`STRATEGIES`); ``r-*`` forces c = 0.
+
+    ``robust`` (or a robust Strategy) selects max{0, W} (mgwd).
+    """
+    s = strategy if isinstance(strategy, Strategy) else Strategy.parse(strategy)
+    return _FAMILIES[s.family](design, s.effective_c(c), s.robust or robust)

@@ -7,17 +7,15 @@ the engines part, so it is reported rather than hidden.
 """
 import itertools
 import math
-import warnings
 
 import numpy as np
 import pytest
 
-from pbetc_core import STRATEGIES, load_config, simulate
-from pbetc_core.design import DesignWarning
+from pbetc_core import STRATEGIES, Strategy, load_config, simulate
 from pbetc_core.lyapunov import PerformanceState
 from pbetc_core.paper import TABLE1_C
 from pbetc_core.report import run_cell, table1
-from tests.helpers import VARYING_DT, varying_design, varying_u0
+from tests.helpers import VARYING_DT, paper_config, varying_scenario
 
 TABLE1_HORIZON = 25.0  # s per cell: the plain engine needs about 1.5 s for each on this machine
 VARYING_HORIZON = 10.0
@@ -27,7 +25,8 @@ def assert_same_events(fast, ref, dt, label):
     n = min(fast.updates, ref.updates)
     apart = np.flatnonzero(np.abs(fast.event_times[:n] - ref.event_times[:n]) > dt * (1 + 1e-9))
     shift = float(np.max(np.abs(fast.event_times[:n] - ref.event_times[:n]))) if n else 0.0
-    rel = float(np.max(np.abs(fast.inputs[:n] - ref.inputs[:n]) / np.maximum(np.abs(ref.inputs[:n]), 1e-300))) if n else 0.0
+    scale = np.maximum(np.abs(ref.inputs[:n]), 1e-300)
+    rel = float(np.max(np.abs(fast.inputs[:n] - ref.inputs[:n]) / scale)) if n else 0.0
     print(f"{label}: updates blocks={fast.updates} plain={ref.updates}, max |t_blocks - t_plain| = {shift:.1e} s, "
           f"max relative input difference {rel:.1e}")
     if apart.size or fast.updates != ref.updates:
@@ -51,11 +50,9 @@ def test_table1_cell_same_events_as_plain(family, c):
 
 @pytest.mark.parametrize("strategy, robust", [(s, False) for s in STRATEGIES] + [("p-cetc", True)])
 def test_varying_lambda_same_events_as_plain(strategy, robust):
-    c = 0.0 if strategy.startswith("r-") else 1.0
-    design = varying_design(strategy, c)
-    assert design.kernels.method == "numerical" and design.plant.theta2 == 1
-    runs = {engine: simulate(design, varying_u0(design.plant), strategy=strategy, c=c, robust=robust,
-                             horizon=VARYING_HORIZON, dt=VARYING_DT, engine=engine) for engine in ("blocks", "plain")}
+    scenario = varying_scenario(strategy, Strategy.parse(strategy).effective_c(1.0), robust)
+    assert scenario.design.kernels.method == "numerical" and scenario.design.plant.theta2 == 1
+    runs = {engine: simulate(scenario, horizon=VARYING_HORIZON, engine=engine) for engine in ("blocks", "plain")}
     assert runs["blocks"].updates >= 2
     assert_same_events(runs["blocks"], runs["plain"], VARYING_DT, f"lambda(x) {strategy}{' robust' if robust else ''}")
     assert runs["blocks"].invariant_violation_counts == runs["plain"].invariant_violation_counts == {}
@@ -91,19 +88,12 @@ def test_robust_branch_flips_inside_blocks(strategy, monkeypatch):
     assert_same_events(fast, ref, cfg["plant.dt"], f"{strategy} robust, barrier halved")
 
 
-def _design_allowing_violations(cfg):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        return cfg.design(allow_violations=True)
-
-
 def test_invariant_checks_fire_through_the_blocks_engine():
     """R-PETC with h = 0.5 s (far beyond what the design allows): m turns negative and Gamma > 0 between
     checks; the blocks engine reports the same violations as the plain loop, sample for sample."""
-    cfg = load_config(None).override(**{"trigger.strategy": "r-petc", "trigger.c": 0.0, "trigger.h": 0.5})
-    design = _design_allowing_violations(cfg)
-    u0 = cfg.initial_profile(design.plant)
-    fast, ref = (simulate(design, u0, strategy="r-petc", c=0.0, horizon=5.0, engine=e) for e in ("blocks", "plain"))
+    cfg = paper_config("r-petc", 0.0).override(**{"trigger.h": 0.5})
+    scenario = cfg.scenario(allow_violations=True)
+    fast, ref = (simulate(scenario, horizon=5.0, engine=e) for e in ("blocks", "plain"))
     assert fast.invariant_violation_counts["m_positive"] > 0
     assert fast.invariant_violation_counts["gamma_nonpositive"] > 0
     assert fast.invariant_violation_counts == ref.invariant_violation_counts
@@ -114,9 +104,9 @@ def test_invariant_checks_fire_through_the_blocks_engine():
 
 def test_no_further_event_scheduled():
     """P-STC from u0 = 0: H = 0, so the next interval is infinite; the run goes to the horizon with one update."""
-    cfg = load_config(None).override(**{"trigger.strategy": "p-stc", "trigger.c": 1.0})
-    design = _design_allowing_violations(cfg)
-    res = simulate(design, np.zeros(design.plant.grid.nodes), strategy="p-stc", c=1.0, horizon=20.0)
+    scenario = paper_config("p-stc", 1.0).override(**{"plant.u0": 0.0}).scenario()
+    res = simulate(scenario, horizon=20.0)
+    assert res.engine == "blocks"
     assert res.updates == 1 and res.invariant_violation_counts == {}
     assert res.traces["t"][-1] == pytest.approx(20.0)
 

@@ -1,19 +1,17 @@
 import numpy as np
 import pytest
 
-from pbetc_core import STRATEGIES, ProfileFunctionals, make_trigger, simulate
+from pbetc_core import STRATEGIES, ProfileFunctionals, Strategy, make_trigger, simulate
 from pbetc_core.model import PlantModel
-from tests.helpers import VARYING_DT, paper_design, varying_design, varying_u0
+from tests.helpers import paper_design, paper_scenario, varying_scenario
 
 C_FOR = {"cetc": 1.0, "petc": 1.0, "stc": 0.01}
 
 
-def _run(strategy, horizon, engine="modal", **kw):
-    family = strategy.split("-")[1]
-    c = 0.0 if strategy.startswith("r-") else C_FOR[family]
-    design = paper_design(strategy, c)
-    x = design.plant.grid.x
-    return simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=strategy, c=c, horizon=horizon, engine=engine, **kw)
+def _run(strategy, horizon, engine="modal", robust=False, sensor_period=None):
+    s = Strategy.parse(strategy)
+    c = s.effective_c(C_FOR[s.family.value])
+    return simulate(paper_scenario(strategy, c, robust, sensor_period=sensor_period), horizon=horizon, engine=engine)
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
@@ -28,12 +26,12 @@ def test_invariants_hold_on_the_paper_example(strategy):
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_invariants_hold_for_varying_lambda_with_dirichlet(strategy, ):
-    c = 0.0 if strategy.startswith("r-") else 1.0
-    design = varying_design(strategy, c)
+    scenario = varying_scenario(strategy, Strategy.parse(strategy).effective_c(1.0))
+    design = scenario.design
     assert design.kernels.method == "numerical"
-    res = simulate(design, varying_u0(design.plant), strategy=strategy, c=c, horizon=30.0, dt=VARYING_DT)
+    res = simulate(scenario, horizon=30.0)
     assert res.invariant_violation_counts == {}, res.invariant_violations
-    assert res.min_dwell_s >= (design.h if "petc" in strategy else design.tau) - VARYING_DT
+    assert res.min_dwell_s >= (design.h if "petc" in strategy else design.tau) - scenario.dt
 
 
 @pytest.mark.parametrize("family", ["cetc", "petc", "stc"])
@@ -41,9 +39,7 @@ def test_performance_barrier_needs_no_more_updates_than_regular(family):
     """Lemma 2 / Remark 5, at the same settings on the paper example."""
     regular = _run(f"r-{family}", 100.0).updates
     for c in (0.01, 1.0):
-        design = paper_design(f"p-{family}", c)
-        x = design.plant.grid.x
-        performance = simulate(design, 10 * x**2 * (x - 1) ** 2, strategy=f"p-{family}", c=c, horizon=100.0).updates
+        performance = simulate(paper_scenario(f"p-{family}", c), horizon=100.0).updates
         assert performance <= regular, (family, c, performance, regular)
 
 
@@ -138,3 +134,41 @@ def test_tracker_block_and_sample_by_sample_agree_with_the_trigger():
     np.testing.assert_allclose(W_one, W_trigger, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(W_block, W_trigger, rtol=1e-9, atol=1e-9)
     assert one.event_times == block.event_times == [t for t, _ in trig.events]
+
+
+def test_self_triggered_with_nothing_to_control_schedules_no_further_event():
+    """u0 = 0 gives H = 0 in (aasder): the STC interval is infinite; one update at t = 0, no OverflowError."""
+    from tests.helpers import paper_config
+
+    scenario = paper_config("p-stc", 0.01).override(**{"plant.u0": 0.0}).scenario()
+    for engine in ("modal", "plain"):
+        res = simulate(scenario, horizon=2.0, engine=engine)
+        assert res.updates == 1 and res.invariant_violation_counts == {}
+
+
+def test_scenario_refuses_what_was_never_checked():
+    """A Scenario whose strategy or c differs from the design's checked ones cannot be built."""
+    from pbetc_core import ParameterError, Scenario
+    from tests.helpers import paper_config
+
+    cfg = paper_config("p-cetc", 1.0)
+    design = cfg.design()
+    u0 = cfg.initial_profile()
+    with pytest.raises(ParameterError, match="computed for the strategy"):
+        Scenario(design, u0, Strategy.parse("p-petc"), 1.0, 0.001, 0.001)
+    with pytest.raises(ParameterError, match="computed for this c"):
+        Scenario(design, u0, Strategy.parse("p-cetc"), 2.0, 0.001, 0.001)
+    with pytest.raises(ParameterError, match="multiple of plant.dt"):
+        Scenario(design, u0, Strategy.parse("p-cetc"), 1.0, 0.001, 0.0015)
+    ok = Scenario(design, u0, Strategy.parse("p-cetc", robust=True), 1.0, 0.001, 0.002)
+    assert ok.stride == 2 and ok.samples_within(1.0) == 500
+
+
+def test_dirichlet_clamp_and_petc_sensor_period_rule_live_in_the_scenario():
+    from pbetc_core import ParameterError
+    from tests.helpers import VARYING_H, varying_scenario
+
+    s = varying_scenario("p-cetc", 1.0)
+    assert s.u0[0] == 0.0 and not s.u0.flags.writeable
+    with pytest.raises(ParameterError, match="must divide h"):
+        varying_scenario("p-petc", 1.0, sensor_period=3 * VARYING_H / 4)

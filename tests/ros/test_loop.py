@@ -1,22 +1,15 @@
 """The closed loop over DDS: rates, loss accounting, agreement with pbetc simulate, monitor cross-check."""
-import warnings
-
 import numpy as np
 import pytest
 
 from pbetc_core import load_config, simulate
-from pbetc_core.design import DesignWarning
 from pbetc_ros import PAPER_EXAMPLE_YAML
 from pbetc_ros.demo import run_graph, summarize
 
 
 def simulate_like(strategy, c, horizon, sensor_period):
     cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": c})
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DesignWarning)
-        design = cfg.design()
-    return simulate(design, cfg.initial_profile(), strategy=strategy, c=c, horizon=horizon,
-                    sensor_period=sensor_period)
+    return simulate(cfg.scenario(sensor_period=sensor_period), horizon=horizon)
 
 
 @pytest.mark.parametrize("strategy, horizon, rtf, period", [
@@ -52,5 +45,6 @@ def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, perio
     assert mon["crosscheck_compared"] >= 3
     assert mon["crosscheck_max_rel_V"] < 1e-9 and mon["crosscheck_max_rel_W"] < 1e-9
     delays = (plant["actuation_delay_p50_s"], plant["actuation_delay_max_s"])
-    assert mon["barrier_respected"] and mon["barrier_violations"] == 0, f"barrier violated; actuation delay p50, max = {delays}"
+    assert mon["barrier_respected"] and mon["barrier_violations"] == 0, \
+        f"barrier violated; actuation delay p50, max = {delays}"
     assert plant["actuation_delay_p99_s"] < 0.5

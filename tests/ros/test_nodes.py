@@ -49,7 +49,10 @@ def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, 
                      and pub.get_subscription_count() >= 1, 30, "profile publisher matched on both sides", [trigger])
         x = np.linspace(0, 1, 201)
         u = 10 * x**2 * (x - 1) ** 2
-        good = lambda t: ms.encode_profile(t, u * np.exp(-t))
+
+        def good(t):
+            return ms.encode_profile(t, u * np.exp(-t))
+
         nan = ms.encode_profile(0.002, u)
         nan.data = np.full(201, np.nan).tobytes()
         short = ms.encode_profile(0.003, u[:150])
@@ -63,7 +66,7 @@ def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, 
         assert watcher.latest["pbetc/trigger"]["level"] == ms.LEVEL_WARN
         assert trigger.alive()
         watcher.wait(lambda: len(inputs) >= 1, 10, "the t = 0 boundary input", [trigger])
-        assert all(t in (0.0, 0.001, 0.002, 0.003, 0.004) for t, _, _ in inputs)
+        assert all(inp.t in (0.0, 0.001, 0.002, 0.003, 0.004) for inp in inputs)
     finally:
         watcher.close()
         code = trigger.stop()
@@ -100,3 +103,45 @@ def _signal_each(nodes, sig):
         with pytest.raises(ProcessLookupError):
             os.killpg(node.proc.pid, 0)  # no process left in the node's group
         node.stop()
+
+
+def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_id):
+    """A profile that grows while the input is held makes V exceed the barrier; with trigger.robust the
+    monitor used to report barrier_respected = true without checking. Here the test plays plant and trigger:
+    it publishes the profile, the decision and its acknowledgement, and the two statuses the monitor
+    waits for."""
+    x = np.linspace(0, 1, 201)
+    u0 = 10 * x**2 * (x - 1) ** 2
+    epoch, n = 1_765_000_000_000, 50
+    graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2, "trigger.robust": True})
+    monitor = graph.start("monitor")
+    watcher = StatusWatcher(domain_id)
+    try:
+        node = watcher.node
+        prof = node.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+        inp = node.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
+                                    ms.BOUNDARY_INPUT.qos_profile())
+        ack = node.create_publisher(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, ms.APPLIED_INPUT.qos_profile())
+        diag = node.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, ms.DIAGNOSTICS.qos_profile())
+        _wait_status(watcher, "pbetc/monitor", lambda v: v.get("profile_publishers", 0) >= 1
+                     and all(p.get_subscription_count() >= 1 for p in (prof, inp, ack, diag)), 30,
+                     "the monitor matched on every topic", [monitor])
+        inp.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))
+        ack.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))  # applied at once
+        for i in range(n):
+            prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above the barrier
+        t_end = (n - 1) * 0.001
+        diag.publish(ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {
+            "t": t_end, "epoch": epoch, "loop_start_t": 0.0, "last_j": 0}, t_end))
+        diag.publish(ms.encode_status("pbetc/plant", ms.LEVEL_OK, "fake", {
+            "sim_time": t_end, "held_epoch": epoch, "held_j": 0}, t_end))
+        _wait_status(watcher, "pbetc/monitor", lambda v: v.get("processed", 0) >= n, 30,
+                     "the monitor to process every sample", [monitor])
+    finally:
+        watcher.close()
+        code = monitor.stop()
+    assert code == 0
+    s = monitor.summary()
+    assert s["barrier_violations"] > 0 and s["barrier_respected"] is False, s
+    assert s["worst_V_over_barrier"] > 1 and s["epochs"] == 1
+    assert "exceeds the barrier" in monitor.output()

@@ -3,15 +3,18 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pbetc_ros import PAPER_EXAMPLE_YAML
-from pbetc_ros.bag import analyze_bag, repair_bag
+from pbetc_ros.analysis import analyze_bag
+from pbetc_ros.bag import repair_bag
 from pbetc_ros.demo import StatusWatcher, run_graph, summarize
 from pbetc_ros.launch import Graph
+from pbetc_ros.summaries import status_key
 from tests.ros.test_loop import simulate_like
 
 HORIZON, RTF = 8.0, 2.0
@@ -47,8 +50,9 @@ def test_independent_readers_agree_with_pbetc(recorded):
         counts = {c.topic: c.msgcount for c in reader.connections}
         inputs = [reader.deserialize(raw, con.msgtype) for con, _, raw in
                   reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/boundary_input"])]
+        profiles = [c for c in reader.connections if c.topic == "/pbetc/profile"]
         first_profile = next(reader.deserialize(raw, con.msgtype) for con, _, raw in
-                             reader.messages(connections=[c for c in reader.connections if c.topic == "/pbetc/profile"]))
+                             reader.messages(connections=profiles))
     assert {k: v for k, v in counts.items()} == {k: v["count"] for k, v in ours["topics"].items()}
     assert [m.vector.x for m in inputs] == pytest.approx(recorded["trigger"]["inputs"], rel=0, abs=0)
     assert [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in inputs] == \
@@ -93,19 +97,21 @@ def test_replay_reproduces_the_live_monitor(recorded, tmp_path, domain_id):
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"trigger.strategy": "p-cetc",
                                                                "loop.telemetry_period": 0.2}) as graph:
         monitor = graph.start("monitor", name="monitor_replay")  # the bag holds the live monitor's status
-        sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input", "/diagnostics"],
-                      wait_for=["monitor_replay"], domain_id=domain_id, timeout=60)
+        sent = replay(recorded["bag"], rate=1.0, topics=["/pbetc/profile", "/pbetc/boundary_input",
+                                                          "/pbetc/applied_input", "/diagnostics"],
+                      wait_for=["monitor_replay"], domain_id=domain_id, timeout=60).sent
         assert sent["/pbetc/profile"] == recorded["plant"]["profile_messages_sent"]
         watcher = StatusWatcher(domain_id)
         try:
-            watcher.wait(lambda: watcher.values("pbetc/monitor_replay").get("processed", 0) >= sent["/pbetc/profile"], 60,
-                         "the replayed monitor to process every sample", [monitor])
+            watcher.wait(lambda: watcher.values("pbetc/monitor_replay").get("processed", 0) >= sent["/pbetc/profile"],
+                         60, "the replayed monitor to process every sample", [monitor])
         finally:
             watcher.close()
         assert monitor.stop() == 0
     live, again = recorded["monitor"], monitor.summary()
     assert again["updates"] == live["updates"] and again["lost_samples"] == 0
-    assert again["V"] == pytest.approx(live["V"], rel=1e-12) and again["W"] == pytest.approx(live["W"], rel=1e-9, abs=1e-12)
+    assert again["V"] == pytest.approx(live["V"], rel=1e-12)
+    assert again["W"] == pytest.approx(live["W"], rel=1e-9, abs=1e-12)
 
 
 def _start_recording(tmp_path, domain_id):
@@ -115,8 +121,8 @@ def _start_recording(tmp_path, domain_id):
     plant = graph.start("plant", **{"loop.wait_for": ["trigger", "recorder"]})
     watcher = StatusWatcher(domain_id)
     try:
-        watcher.wait(lambda: watcher.values("pbetc/recorder").get("written/pbetc/profile", 0) > 3000, 60,
-                     "the recorder to write 3000 profiles", [recorder, trigger, plant])
+        watcher.wait(lambda: watcher.values("pbetc/recorder").get(status_key("written", "/pbetc/profile"), 0) > 3000,
+                     60, "the recorder to write 3000 profiles", [recorder, trigger, plant])
     finally:
         watcher.close()
     return graph, recorder
@@ -136,32 +142,22 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path, domain_id):
     assert repair_bag(bag)["complete"] is True
 
 
-def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id):
-    shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id, shm_guard):
     graph, recorder = _start_recording(tmp_path, domain_id)
-    try:
-        with graph:
-            recorder.proc.send_signal(signal.SIGKILL)
-            recorder.proc.wait(10)
-        bag = tmp_path / "bag"
-        assert not (bag / "metadata.yaml").exists()
-        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", str(bag)], capture_output=True,
-                              text=True, timeout=120)
-        assert proc.returncode == 2 and "repair" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
-        proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "bag", "repair", str(bag)],
-                              capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 0, proc.stderr
-        assert "recovered" in proc.stdout
-        result = analyze_bag(bag)
-        assert result["topics"]["/pbetc/profile"]["count"] > 0
-    finally:
-        # SIGKILL leaves Fast DDS shared-memory files behind: remove the ones this test created
-        for name in (set(os.listdir("/dev/shm")) - shm_before) if shm_before is not None else ():
-            if name.startswith(("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_")):
-                try:
-                    os.remove(os.path.join("/dev/shm", name))
-                except OSError:
-                    pass
+    with graph:
+        recorder.proc.send_signal(signal.SIGKILL)
+        recorder.proc.wait(10)
+    bag = tmp_path / "bag"
+    assert not (bag / "metadata.yaml").exists()
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "analyze", str(bag)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "repair" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "bag", "repair", str(bag)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "recovered" in proc.stdout
+    result = analyze_bag(bag)
+    assert result["topics"]["/pbetc/profile"]["count"] > 0
 
 
 def test_bag_times_are_receive_and_source_timestamps(recorded):
@@ -176,3 +172,40 @@ def test_bag_times_are_receive_and_source_timestamps(recorded):
     assert np.all(np.diff(pub) >= 0)  # the plant publishes in order
     span = (pub[-1] - pub[0]) / 1e9
     assert span == pytest.approx(HORIZON / RTF, rel=0.1)  # paced at the real-time factor
+
+
+def test_ctrl_c_during_replay_says_the_replay_is_partial(recorded, domain_id):
+    """SIGINT mid-replay: exit code 130 and a line saying how much was published, not a silent 0."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    import msg_schemas as ms
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "replay", recorded["bag"], "--rate", "0.5",
+                             "--topics", "/pbetc/profile"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node("replay_listener", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    got = []
+    node.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, got.append, ms.PROFILE.qos_profile())
+    try:
+        deadline = time.monotonic() + 60
+        while len(got) < 100:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no replayed profile arrived within 60 s"
+            executor.spin_once(timeout_sec=0.1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+    assert proc.returncode == 130, out + err
+    assert "interrupted: partial replay" in out and "Traceback" not in err, out + err

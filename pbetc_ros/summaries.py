@@ -1,0 +1,220 @@
+"""What the pbetc nodes report, declared once: their summaries (``loop.summary_file`` JSON at shutdown)
+and the scalar status values they publish on ``/diagnostics``.
+
+Producers build these TypedDicts; the demo, the benchmarks and the tests read them by the same
+keys. Values that can be undefined (a dwell time before the second event, V before the first
+sample) are ``None`` in the JSON files, which are strict JSON (see :mod:`pbetc_core.output`).
+In a status message, a per-topic count ``received: {"/pbetc/profile": 3}`` is the key
+``status_key("received", "/pbetc/profile")``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypedDict
+
+__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "NodeOutcome", "status_key",
+           "status_values", "read_summary"]
+
+
+class InputRecord(TypedDict):
+    """One boundary input as the plant saw it: ``outcome`` is applied, stale (older than the held one,
+    ignored) or repeat (the held one again: a resend, acknowledged again)."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    received_wall: float  # time.time() at arrival (one clock for every process on this machine)
+    applied_t: float | None  # simulation time it took effect
+    outcome: str
+
+
+class PlantSummary(TypedDict):
+    node: str
+    cpu_s: float
+    sensor_period: float
+    real_time_factor: float
+    horizon_s: float
+    profile_messages_sent: int
+    profile_bytes_sent: int
+    clock_messages_sent: int
+    boundary_input_received: int
+    boundary_input_applied: int
+    boundary_input_stale: int
+    boundary_input_repeated: int
+    boundary_input_missed: int
+    boundary_input_rejected: dict[str, int]
+    held_epoch: int  # the input the plant holds: (0, 0) is the zero input it starts with
+    held_j: int
+    held_U: float
+    held_since_t: float
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    actuation_delay_max_s: float | None
+    finished: bool
+    sim_time: float
+    input_times: list[float]
+    inputs: list[InputRecord]
+    clock_started_wall: float | None
+
+
+class SendRecord(TypedDict):
+    """One update as the trigger sent it: when (wall), how often it was resent, when it was acknowledged
+    (wall) and the simulation time the plant applied it; ``forced``: decided by a gap rule."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    sent_wall: float
+    resends: int
+    forced: bool
+    acked_wall: float | None
+    applied_t: float | None
+
+
+class TriggerSummary(TypedDict):
+    node: str
+    cpu_s: float
+    strategy: str
+    c: float
+    sensor_period: float
+    epoch: int
+    loop_start_t: float | None  # the sample its barrier started at (a restarted plant starts a new loop)
+    last_j: int | None  # the last event index decided in this epoch
+    profile_publishers: int
+    samples: int
+    lost_samples: int
+    gaps: int
+    longest_gap_s: float
+    first_sample_t: float | None
+    last_sample_t: float | None
+    rejected: int
+    rejected_by_reason: dict[str, int]
+    updates: int
+    boundary_input_sent: int  # distinct inputs (resends not counted)
+    resends: int
+    pending: int  # 1 while an update is in flight (decided, not yet acknowledged)
+    acknowledged: int
+    forced_events: int
+    gaps_covered: int
+    late_updates: int
+    rewinds: int
+    plant_restarts: int
+    superseded_by: int | None
+    plant_silent_s: float | None
+    t: float  # the last sample whose V, W, m no acknowledgement can still change (-1 before the first)
+    V: float | None
+    W: float | None
+    m: float | None
+    barrier: float | None
+    avg_dwell_s: float | None
+    min_dwell_s: float | None
+    max_dwell_s: float | None
+    event_times: list[float]
+    inputs: list[float]
+    sends: list[SendRecord]
+
+
+class ActuationRecord(TypedDict):
+    """One update as the monitor saw it: decided at t_j, applied by the plant at applied_t (simulation time)."""
+
+    epoch: int
+    j: int
+    t_j: float
+    applied_t: float | None
+    delay_s: float | None
+
+
+class MonitorSummary(TypedDict):
+    node: str
+    cpu_s: float
+    processed: int
+    pending: int
+    lost_samples: int
+    gaps: int
+    longest_gap_s: float
+    rejected: int
+    updates: int
+    boundary_input_received: int
+    acknowledged: int
+    epochs: int
+    V: float | None
+    W: float | None
+    t: float
+    avg_dwell_s: float | None
+    min_dwell_s: float | None
+    max_dwell_s: float | None
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    actuation_delay_max_s: float | None
+    open_loop_s: float  # plant on an input older than the latest decision, plus time without a trigger
+    trigger_outages: int
+    trigger_outage_s: float
+    barrier_violations: int
+    barrier_respected: bool
+    m_nonpositive: int  # samples where m <= 0 (R3 of Theorem exv fails there)
+    barrier_violations_by_epoch: dict[str, int]
+    worst_V_over_barrier: float | None
+    worst_V_over_barrier_t: float | None
+    seeded_from_trigger: bool
+    crosscheck_compared: int
+    crosscheck_max_rel_V: float
+    crosscheck_max_rel_W: float
+    profile_publishers: int
+    event_times: list[float]
+    actuation: list[ActuationRecord]
+
+
+class RecorderSummary(TypedDict):
+    node: str
+    cpu_s: float
+    bag: str
+    profile_publishers: int
+    received: dict[str, int]
+    written: dict[str, int]
+    bytes: dict[str, int]
+    profile_every: int
+    written_total: int
+
+
+class NodeOutcome(TypedDict):
+    """How a node process ended: its exit code, its summary (None if it wrote none) and its log's tail."""
+
+    name: str
+    exit_code: int | None
+    summary: dict[str, Any] | None
+    log_tail: str
+
+
+def status_key(field: str, topic: str) -> str:
+    """Status key of one entry of a per-topic count, e.g. ``received/pbetc/profile``."""
+    return f"{field}{topic}"
+
+
+def status_values(summary: Mapping[str, Any]) -> dict[str, float | int | str]:
+    """The scalar values of a summary as /diagnostics key-values: numbers as they are, booleans as 0/1,
+    undefined values left out, per-topic counts flattened with :func:`status_key`; lists are not sent."""
+    out: dict[str, float | int | str] = {}
+    for key, value in summary.items():
+        if isinstance(value, bool):
+            out[key] = int(value)
+        elif isinstance(value, float) and not math.isfinite(value):
+            continue  # undefined (e.g. a dwell time before the second event)
+        elif isinstance(value, (int, float, str)):
+            out[key] = value
+        elif isinstance(value, Mapping):
+            out.update({status_key(key, str(k)): v for k, v in value.items() if isinstance(v, (int, float))})
+    return out
+
+
+def read_summary(path: Path) -> dict[str, Any] | None:
+    """A summary file, or None if the node wrote none (it crashed or was killed) or it is unreadable."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
