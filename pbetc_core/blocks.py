@@ -13,14 +13,20 @@ the first event.
 
 Cost. Right after an event the input step excites every mode, and the
 quadratic forms would cost (modes)^2 per sample until the fast modes have
-died out. So the deviation at the start of a block is split as
-z_0 - U f = a + s f, s = U_old - U: ``a`` is the previous block's deviation
-decayed over that block (few modes left) and s f is the step, whose
-contributions over the first ``head`` samples do not depend on the state
-and are tabulated once per run. A block's head then costs
-(modes of a)^2 per sample; after the head the whole deviation has few modes.
-Modes whose contribution is below rounding (1e-18 of the state's size) are
-dropped, as in the ``modal`` engine.
+died out. So the deviation at a block's start is kept as b + s1 F_L1 + s f
+(F_n = r^n f): the input steps s at the block's start and s1 L1 samples
+earlier, whose contributions over the first ``head`` samples are tabulated
+once per plant, and the older part b, decayed over at least two blocks, on
+its few kept modes. Past the head only a few modes are left, and the four
+rows on a segment are one product of a small coefficient matrix with a table
+of r_i^j and (r_i r_k)^j. Modes whose contribution is below rounding (1e-18
+of the state's size) are dropped, as in the ``modal`` engine.
+
+Self-triggered cells know their next event: the engine guesses the ones after
+it from the trigger's last interval and its growth, computes the exact state
+chain for those guesses and evaluates up to ``max_ahead`` short blocks at once;
+the trigger decides block by block (:meth:`EventTrigger.process` with ``ends``)
+and consumption stops at the first wrong guess.
 """
 from __future__ import annotations
 
@@ -53,9 +59,10 @@ def _quadratic(R: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
 class BlockPlant:
     """Closed forms of the sample functionals along a block with a held input.
 
-    ``evaluate(U, a, s, lo, hi)`` gives int k u, u(1), ||u||^2 and ||w||^2 at
-    samples lo..hi-1 (counted from the block's start, lo >= 1) of a block whose
-    modal state at its start is U f + a + s f.
+    ``evaluate(U, b, s1, L1, s, lo, hi)`` gives int k u, u(1), ||u||^2 and ||w||^2
+    at samples lo..hi-1 (counted from the block's start, lo >= 1) of a block whose
+    modal state at its start is U f + b + s1 F_L1 + s f; ``evaluate_many`` does
+    it for several blocks at once; ``next_block`` gives the block after an event.
     """
 
     def __init__(self, model: PlantModel, functionals: ProfileFunctionals, stride: int = 1,
