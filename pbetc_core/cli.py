@@ -1,6 +1,6 @@
 """``pbetc``: design, simulate and reproduce the paper from the command line.
 
-The core registers ``design``, ``simulate``, ``table`` and ``figures``; other
+The core registers ``design``, ``simulate``, ``table``, ``figures``, ``sweep`` and ``sweep-plot``; other
 packages add theirs through the ``pbetc.commands`` entry-point group (a callable
 taking the argparse sub-parsers), so the core never imports them: ``pbetc_ros``
 adds ``demo``, ``run``, ``analyze``, ``replay`` and ``bag``. A command returns its
@@ -36,6 +36,7 @@ EPILOG = """examples:
   pbetc simulate --strategy p-cetc     P-CETC on the paper's example, 500 s
   pbetc table                          the paper's Table 1 beside the paper's values
   pbetc figures --out figs             PNG versions of the Section 4 figures
+  pbetc sweep SPEC --out DIR           a design-space sweep on every core (or --dask), resumable
 Configs are ROS 2 parameter files; the built-in default is the paper's Section 4 example
 (also shipped as pbetc_ros/config/paper_example.yaml)."""
 
@@ -175,7 +176,7 @@ else:
 
 
 def register(sub: SubParsers) -> None:
-    """The core's commands: design, simulate, table, figures."""
+    """The core's commands: design, simulate, table, figures, sweep, sweep-plot."""
     p = sub.add_parser("design", help="derived event-trigger parameters and their conditions")
     add_config_arguments(p)
     p.add_argument("--json", metavar="FILE", help="write every parameter and condition as JSON")
@@ -205,6 +206,9 @@ def register(sub: SubParsers) -> None:
     p.add_argument("--out", default="figures", metavar="DIR", help="output folder (default ./figures)")
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
     p.set_defaults(func=cmd_figures)
+
+    from .sweep.cli import register as register_sweep
+    register_sweep(sub)
 
 
 def _register_plugins(sub: SubParsers) -> list[str]:
