@@ -35,7 +35,7 @@ STATUS = ("ok", "invalid", "error")
 RESULT_COLUMNS: dict[str, str] = {
     "key": "hash of the resolved config, the run settings and the pbetc version",
     "status": "ok (ran), invalid (a design condition refused it; not run), error (failed; retried on resume)",
-    "violated": "the missed design conditions by name (e.g. 'hjgfs'), or the violated parameter condition",
+    "violated": "the design condition that refused the cell (e.g. 'hjgfs'), or the violated parameter condition",
     "reason": "why the cell is invalid or failed, as pbetc simulate would say it",
     "strategy": "trigger that ran (r-/p- cetc, petc, stc)",
     "robust": "max{0, W} variant (mgwd), (ggld)",
@@ -161,9 +161,10 @@ def _run(cfg: Config, task: CellTask, row: dict[str, Any]) -> dict[str, Any]:
             design = cfg.design(plant) if plant is not None else None
         except ParameterError:
             design = None  # outside the design's domain (e.g. Assumption 1): the message names it
-        misses = [c.name for c in design.misses()] if design is not None else []
         text = str(exc)
-        named = ", ".join(misses) if misses else text.removeprefix("violated: ").split(" (got ")[0]
+        misses = [c.name for c in design.misses()] if design is not None else []
+        refused = [name for name in misses if f"({name})" in text]  # the one(s) TriggerDesign.check refused
+        named = ", ".join(refused or misses) or text.removeprefix("violated: ").split(" (got ")[0]
         out.update(status="invalid", violated=named, reason=text)
         if design is not None:
             out.update(_margins(design), tau_s=design.tau, b_star=design.b_star, c=design.c)
