@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import resource
 import socket
 import time
 import traceback
@@ -65,6 +66,7 @@ RESULT_COLUMNS: dict[str, str] = {
     "attempt": "which attempt of this invocation computed it (a lost worker's cell is retried)",
     "worker": "host:pid that computed it",
     "pbetc_version": "pbetc version of the worker",
+    "peak_rss_mb": "peak resident memory of the worker process so far (MiB; ru_maxrss)",
     "started_at": "unix time the cell started",
     "finished_at": "unix time the cell finished",
     "config": "the resolved config of the cell (JSON of the dotted plant.*/trigger.* values)",
@@ -145,6 +147,7 @@ def run_cell(task: CellTask) -> dict[str, Any]:
     texts = sorted({str(w.message) for w in caught})
     row["warnings"] = "; ".join(texts) if texts else None
     row["cell_wall_s"] = time.perf_counter() - t0
+    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     row["finished_at"] = time.time()
     return strict_json(row)
 

@@ -11,7 +11,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "pbetc_ros" / "config"
 
-NOT_DETERMINISTIC = {"run_id", "attempt", "worker", "started_at", "finished_at", "wall_s", "cell_wall_s"}
+NOT_DETERMINISTIC = {"run_id", "attempt", "worker", "started_at", "finished_at", "wall_s", "cell_wall_s",
+                     "peak_rss_mb"}
 """Who computed a row and when: every other column is a function of the cell."""
 
 
