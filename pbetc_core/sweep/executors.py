@@ -183,6 +183,9 @@ class DaskExecutor:
                 row = future.result()
             except distributed.KilledWorker as exc:
                 row = failed_row(task, f"every worker that ran this cell died ({exc})")
+            except Exception as exc:  # the cluster, not the cell (run_cell never raises): stop, keep what finished
+                raise ParameterError(f"the Dask cluster lost cell {task.index} ({type(exc).__name__}: {exc}); "
+                                     "finished cells are stored, --resume continues") from None
             future.release()
             on_result(row)
             if pending:

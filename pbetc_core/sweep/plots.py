@@ -103,7 +103,7 @@ def plot_sweep(results: Path, out: Path, *, heatmap: tuple[str, ...] | None = No
     written.append(_pareto(plt, ok, out))
     pair = heatmap or tuple(a for a in axes if ok[a].nunique() > 1 and a not in ("family", "trigger.strategy"))[:2]
     if len(pair) == 2:
-        written.append(_heatmap(plt, ok, pair[0], pair[1], out))
+        written.append(_heatmap(plt, df, ok, pair[0], pair[1], out))
     return written
 
 
@@ -172,20 +172,20 @@ def _pareto(plt: Any, ok: Any, out: Path) -> Path:
     return path
 
 
-def _heatmap(plt: Any, ok: Any, a: str, b: str, out: Path) -> Path:
-    from matplotlib.colors import LogNorm
+def _heatmap(plt: Any, df: Any, ok: Any, a: str, b: str, out: Path) -> Path:
+    from matplotlib.colors import LogNorm, Normalize
 
     names = sorted(ok["series"].unique())
     fig, axs = plt.subplots(1, len(names), figsize=(4.8 * len(names) + 1, 4.2), squeeze=False)
-    grid = ok.pivot_table(index=b, columns=a, values="updates", aggfunc="median")
-    vmin, vmax = float(np.nanmin(grid.to_numpy())), float(np.nanmax(grid.to_numpy()))
-    norm = LogNorm(vmin=max(vmin, 1), vmax=max(vmax, 2)) if vmax / max(vmin, 1) >= 10 else None
+    rows, columns = sorted(df[b].dropna().unique()), sorted(df[a].dropna().unique())  # invalid cells too: blank
+    values = ok.groupby(["series", a, b])["updates"].median().to_numpy(float)  # what the panels show
+    vmin, vmax = float(np.nanmin(values)), float(np.nanmax(values))
+    norm = LogNorm(vmin=max(vmin, 1), vmax=max(vmax, 2)) if vmax / max(vmin, 1) >= 10 else Normalize(vmin, vmax)
     image = None
     for ax, name in zip(axs[0], names):
         g = ok[ok["series"] == name].pivot_table(index=b, columns=a, values="updates", aggfunc="median")
-        g = g.reindex(index=grid.index, columns=grid.columns)
-        image = ax.imshow(g.to_numpy(float), origin="lower", aspect="auto", cmap="viridis", norm=norm,
-                          **({} if norm else {"vmin": vmin, "vmax": vmax}))
+        g = g.reindex(index=rows, columns=columns)
+        image = ax.imshow(g.to_numpy(float), origin="lower", aspect="auto", cmap="viridis", norm=norm)
         ax.set_xticks(range(len(g.columns)), [f"{v:g}" if isinstance(v, float) else str(v) for v in g.columns],
                       rotation=45, fontsize=8)
         ax.set_yticks(range(len(g.index)), [f"{v:g}" if isinstance(v, float) else str(v) for v in g.index],
@@ -193,7 +193,8 @@ def _heatmap(plt: Any, ok: Any, a: str, b: str, out: Path) -> Path:
         if g.size <= 144:
             for (i, j), v in np.ndenumerate(g.to_numpy(float)):
                 if np.isfinite(v):
-                    ax.text(j, i, f"{v:g}", ha="center", va="center", fontsize=7, color="w")
+                    ax.text(j, i, f"{v:g}", ha="center", va="center", fontsize=7,
+                            color="k" if norm(v) > 0.6 else "w")
         ax.set(xlabel=a, ylabel=b, title=name)
     fig.colorbar(image, ax=axs[0].tolist(), label="control updates (median over other axes; blank: no valid cell)")
     path = out / f"heatmap_{_slug(a)}_{_slug(b)}.png"
