@@ -66,7 +66,7 @@ RESULT_COLUMNS: dict[str, str] = {
     "attempt": "which attempt of this invocation computed it (a lost worker's cell is retried)",
     "worker": "host:pid that computed it",
     "pbetc_version": "pbetc version of the worker",
-    "peak_rss_mb": "peak resident memory of the worker process so far (MiB; ru_maxrss)",
+    "peak_rss_mb": "peak resident memory of the worker process so far (MiB; VmHWM)",
     "started_at": "unix time the cell started",
     "finished_at": "unix time the cell finished",
     "config": "the resolved config of the cell (JSON of the dotted plant.*/trigger.* values)",
@@ -110,6 +110,19 @@ def failed_row(task: CellTask, reason: str) -> dict[str, Any]:
     return row
 
 
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process (MiB): VmHWM, which starts afresh at exec; ru_maxrss elsewhere
+    (on Linux it carries a spawning parent's peak over the fork, so a worker would report its client's)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _margins(design: TriggerDesign) -> dict[str, float]:
     return {f"margin_{name}": cond.margin for name, cond in design.conditions.items()}
 
@@ -147,7 +160,7 @@ def run_cell(task: CellTask) -> dict[str, Any]:
     texts = sorted({str(w.message) for w in caught})
     row["warnings"] = "; ".join(texts) if texts else None
     row["cell_wall_s"] = time.perf_counter() - t0
-    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+    row["peak_rss_mb"] = _peak_rss_mb()
     row["finished_at"] = time.time()
     return strict_json(row)
 

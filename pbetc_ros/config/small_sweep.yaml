@@ -1,4 +1,4 @@
-# A small multi-axis sweep: 72 cells of 200 s, about 5 s on this 2-core machine.
+# A small multi-axis sweep: 72 cells of 200 s, 5-12 s on this 2-core machine (depending on its load).
 #   pbetc sweep pbetc_ros/config/small_sweep.yaml --out small-sweep --plot small-sweep/plots
 # B and eta are designed per cell (null), since kappa moves the bound (Bs) and b (aaaae).
 # kappa = 2 admits no B at all (Bs), and PETC at kappa = 20 has tau < h (hjgfs): those cells are

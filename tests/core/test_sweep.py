@@ -264,3 +264,35 @@ def test_random_initial_profiles_are_reproducible_and_keep_the_base_norm():
     assert np.allclose(norms, float(grid.norm2(base.initial_profile())), rtol=1e-12)
     other_seed = resolve_cells(dataclasses.replace(spec, seed=4))
     assert other_seed[0].config["plant.u0"] != a[0].config["plant.u0"]
+
+
+# --- the core without the sweep extra -------------------------------------------------------------------
+
+WITHOUT_EXTRA = """
+import importlib, importlib.abc, pkgutil, sys
+
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("pyarrow", "pandas", "dask", "distributed", "polars"):
+            raise ImportError(f"blocked for this test: {name}")
+        return None
+
+sys.meta_path.insert(0, Block())
+import pbetc_core
+for m in pkgutil.walk_packages(pbetc_core.__path__, "pbetc_core."):
+    importlib.import_module(m.name)
+from pbetc_core.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_the_core_imports_without_the_sweep_extra_and_the_sweep_names_it(tmp_path):
+    import subprocess
+    import sys
+
+    spec = write_spec(tmp_path, horizon=1.0, axes={"trigger.c": [1.0]})
+    proc = subprocess.run([sys.executable, "-c", WITHOUT_EXTRA, "sweep", str(spec), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "pbetc: error:" in proc.stderr and "pip install 'pbetc[sweep]'" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
