@@ -38,6 +38,11 @@ def spec_text(cells: int, horizon: float) -> str:
             f"  u0_scale: {scales}\nzip: [[family, trigger.c, u0_scale]]\n").replace("'", "")
 
 
+def window_rate(df: object) -> float:
+    """Cells per second from the first cell's start to the last cell's finish."""
+    return len(df) / float(df["finished_at"].max() - df["started_at"].min())  # type: ignore[index, arg-type]
+
+
 def measure(label: str, spec_yaml: str, **executor: object) -> tuple[SweepSummary, object]:
     import pandas as pd
 
@@ -45,10 +50,9 @@ def measure(label: str, spec_yaml: str, **executor: object) -> tuple[SweepSummar
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as out:
         s = run_sweep(spec, out, **executor)  # type: ignore[arg-type]
         df = pd.read_parquet(s.table)
-    window = df["finished_at"].max() - df["started_at"].min()
     rss = df.groupby("worker")["peak_rss_mb"].max()
     print(f"{label:24s} {s.computed} cells in {s.wall_s:7.1f} s: {s.rate:6.3f} cells/s "
-          f"[{s.computed / window:6.3f} over the compute window]; {len(rss)} worker processes, "
+          f"[{window_rate(df):6.3f} over the compute window]; {len(rss)} worker processes, "
           f"peak RSS per worker {rss.min():.0f}-{rss.max():.0f} MiB; errors {s.errors}", flush=True)
     return s, df
 
@@ -71,8 +75,12 @@ def main() -> int:
         runs["pool2"].append(measure("local pool, 2 workers", text, workers=2))
         runs["dask2"].append(measure("Dask LocalCluster, 2", text, workers=2, dask=True))
     (pool1, df1), (pool2, df2), (dask2, df3) = (max(runs[k], key=lambda r: r[0].rate) for k in runs)
+    window = {k: max(window_rate(df) for _, df in runs[k]) for k in runs}
     if args.repeat > 1:
         print(f"best of {args.repeat}: pool1 {pool1.rate:.3f}, pool2 {pool2.rate:.3f}, dask2 {dask2.rate:.3f} cells/s")
+    print(f"over the compute window (start-up excluded, best): pool1 {window['pool1']:.3f}, "
+          f"pool2 {window['pool2']:.3f}, dask2 {window['dask2']:.3f} cells/s: "
+          f"scaling {window['pool2'] / window['pool1']:.2f}x, Dask vs pool {window['dask2'] / window['pool2']:.2f}")
     same = all(a.drop(columns=NOT_DETERMINISTIC).equals(b.drop(columns=NOT_DETERMINISTIC))  # type: ignore[attr-defined]
                for a, b in ((df1, df2), (df1, df3)))
     scaling = pool2.rate / pool1.rate

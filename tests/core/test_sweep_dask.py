@@ -3,6 +3,7 @@ loses only its running cell. Loads both cores: run under ``flock /tmp/pbetc-heav
 import logging
 import os
 import signal
+import time
 
 import pytest
 
@@ -46,7 +47,10 @@ def test_killing_a_dask_worker_mid_sweep_still_completes_every_cell(tmp_path, cl
         with distributed.Client(cluster) as client:
             wait_for_rows(out, 2, proc)
             pids = client.run(os.getpid)
-            processing = client.processing()
+            deadline = time.monotonic() + 30
+            while not any((processing := client.processing()).get(addr) for addr in pids):
+                assert time.monotonic() < deadline, "no Dask worker was running a cell"
+                time.sleep(0.01)
             victim = next(addr for addr in pids if processing.get(addr))
             lost = set(processing[victim])  # the cell(s) the worker holds when it dies
             os.kill(pids[victim], signal.SIGKILL)
