@@ -19,12 +19,19 @@ For the robust variant the branch (c or 0) is the one of the earlier sample.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any, Union
 
 import numpy as np
 from scipy.signal import lfilter
 
 from .design import TriggerDesign
+
+Values = Union[float, np.ndarray]
+"""A number or an array of them: the formulas below work on both."""
+State = tuple[float, float, float, float, tuple[float, float]]
+"""(t, m, W, U, g_prev) after a committed sample (:meth:`PerformanceState.snapshot`)."""
 
 __all__ = ["Samples", "ProfileFunctionals", "PerformanceState", "PerformanceTracker"]
 
@@ -46,15 +53,15 @@ class Samples:
     def __len__(self) -> int:
         return len(self.t)
 
-    def __getitem__(self, index) -> "Samples":
+    def __getitem__(self, index: int | slice | np.ndarray) -> Samples:
         return Samples(*(np.atleast_1d(getattr(self, f)[index]) for f in ("t", "ku", "u1", "nu2", "nw2")))
 
-    def window(self, start: int, stop: int) -> "Samples":
+    def window(self, start: int, stop: int) -> Samples:
         """Samples start..stop-1 (views)."""
         return Samples(self.t[start:stop], self.ku[start:stop], self.u1[start:stop], self.nu2[start:stop],
                        self.nw2[start:stop])
 
-    def at(self, index: int) -> "Samples":
+    def at(self, index: int) -> Samples:
         """Sample ``index`` with scalar fields (for the per-sample formulas)."""
         return Samples(self.t[index], self.ku[index], self.u1[index], self.nu2[index], self.nw2[index])
 
@@ -62,13 +69,13 @@ class Samples:
 class ProfileFunctionals:
     """Maps profiles on the grid to :class:`Samples`; the same quadrature as the design."""
 
-    def __init__(self, design: TriggerDesign):
+    def __init__(self, design: TriggerDesign) -> None:
         grid = design.plant.grid
         self.grid = grid
         self.k_weights = grid.weights * design.kernels.k  # (etcla): U = int k u
         self.transform = np.eye(grid.nodes) - grid.volterra(design.kernels.K)  # (ctbtd)
 
-    def __call__(self, t, profiles: np.ndarray) -> Samples:
+    def __call__(self, t: Values, profiles: np.ndarray) -> Samples:
         """``profiles``: (nodes,) or (n, nodes) with times ``t``."""
         u = np.atleast_2d(np.asarray(profiles, dtype=float))
         w = u @ self.transform.T
@@ -87,47 +94,50 @@ class PerformanceState:
     ``U`` was held; ``apply_input`` records an update at the last sample.
     """
 
-    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False) -> None:
         self.p, self.c, self.robust = design, float(c), bool(robust)
-        self.t = self.m = self.U = self.V0 = self.g_prev = self.W = None
+        # set by start(): the last committed sample's time, m, W, the held input, the barrier's V0 and the
+        # parts of the forcing just after that sample
+        self.t = self.m = self.U = self.V0 = self.W = math.nan
+        self.g_prev: tuple[float, float] = (math.nan, math.nan)
 
     # -- formulas ---------------------------------------------------------------
-    def barrier(self, t):
+    def barrier(self, t: Values) -> Any:
         """e^{-b* t} V0 (hhf), (asrt)."""
         return self.V0 * np.exp(-self.p.b_star * np.asarray(t))
 
-    def lyapunov(self, nw2, m):
+    def lyapunov(self, nw2: Values, m: Values) -> Any:
         """(abx) / (apry): V = B/2 ||w||^2 + m."""
         return 0.5 * self.p.B * np.asarray(nw2) + m
 
-    def residual(self, t, nw2, m):
+    def residual(self, t: Values, nw2: Values, m: Values) -> Any:
         """(aacbnmh): W = e^{-b* t} V0 - V."""
         return self.barrier(t) - self.lyapunov(nw2, m)
 
     BARRIER_RTOL = 1e-9
     """W may fall this far below 0, relative to the barrier, before V counts as above it (rounding)."""
 
-    def above_barrier(self, t, W):
+    def above_barrier(self, t: Values, W: Values) -> Any:
         """V > barrier beyond rounding, i.e. W < -1e-9 e^{-b* t} V0 (asrt)."""
         return np.asarray(W) < -self.BARRIER_RTOL * self.barrier(t)
 
-    def weight(self, W):
+    def weight(self, W: Values) -> Any:
         """W (mgw) or max{0, W} (mgwd) for the robust variant."""
         return np.maximum(W, 0.0) if self.robust else W
 
-    def forcing(self, s: Samples, d):
+    def forcing(self, s: Samples, d: Values) -> tuple[Any, Any]:
         """Parts of g in dm/dt = -(eta + c) m + g0 + c g1 (ggl)/(ggld), W = g1 - m."""
         p = self.p
         g0 = -p.rho * d**2 + p.beta1 * s.nu2 + p.beta2 * s.u1**2
         g1 = self.barrier(s.t) - 0.5 * p.B * s.nw2
         return g0, g1
 
-    def gamma_continuous(self, d, m, W):
+    def gamma_continuous(self, d: Values, m: Values, W: Values) -> Any:
         """(mgw)/(mgwd): Gamma = d^2 - gamma m - (c/rho) W."""
         p = self.p
         return d**2 - p.gamma * m - (self.c / p.rho) * self.weight(W)
 
-    def gamma_ahead(self, d, m, W, h: float):
+    def gamma_ahead(self, d: Values, m: Values, W: Values, h: float) -> Any:
         """(tildeGqwrefa) with period h: Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m
         - (a c/rho) e^{-c h} W, at a sample with d, m, W.
 
@@ -144,17 +154,17 @@ class PerformanceState:
         """First sample: V0 = V(0) (asf) with m(0) = m0; returns U_0 (an event at t = 0)."""
         self.t, self.m = float(s0.t[0]), float(self.p.m0)
         self.V0 = float(self.lyapunov(s0.nw2[0], self.m))
-        self.V0 *= np.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
+        self.V0 *= math.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
         self.W = float(self.residual(self.t, s0.nw2[0], self.m))
         self.U = float(s0.ku[0])
         self._restart(s0.at(0))
         return self.U
 
-    def _c_eff(self, W) -> float:
+    def _c_eff(self, W: float) -> float:
         return 0.0 if (self.robust and W < 0) else self.c
 
     @staticmethod
-    def interval_weights(a: float, D):
+    def interval_weights(a: float, D: Values) -> tuple[Any, Any, Any]:
         """The integration rule over intervals D: m1 = E m0 + w0 g0 + w1 g1.
 
         E = e^{-a D}, w0 = phi1 - phi2, w1 = phi2, phi1 = (1 - e^{-a D})/a, phi2 = (D - phi1)/(a D);
@@ -165,7 +175,8 @@ class PerformanceState:
         phi2 = (D - phi1) / (a * D)
         return E, phi1 - phi2, phi2
 
-    def advance(self, s: Samples, updates: np.ndarray | None = None):
+    def advance(self, s: Samples, updates: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
         """Integrate m through the samples ``s`` (input held at ``self.U``).
 
         ``updates`` (increasing sample indices, optional): an input update at each of
@@ -194,10 +205,9 @@ class PerformanceState:
             r0, r1 = self.forcing(Samples(*(getattr(s, f)[after] for f in ("t", "ku", "u1", "nu2", "nw2"))), 0.0)
             g_before[after + 1] = r0 + c_eff * r1
         D0 = float(s.t[0]) - self.t
-        if n > 1:
-            D = np.diff(s.t)
-            uniform = D.max() - D0 <= 1e-9 * abs(D0) and D0 - D.min() <= 1e-9 * abs(D0)
-        if n == 1 or uniform:
+        D = np.diff(s.t)
+        uniform = n == 1 or bool(D.max() - D0 <= 1e-9 * abs(D0) and D0 - D.min() <= 1e-9 * abs(D0))
+        if uniform:
             E, w0, w1 = self.interval_weights(a, D0)
             drive = w0 * g_before + w1 * g
             if n > 1:
@@ -214,7 +224,8 @@ class PerformanceState:
         W = g1 - m
         return d, m, W, (g0, g1)
 
-    def commit(self, s: Samples, index: int, m, W, g, update: bool) -> None:
+    def commit(self, s: Samples, index: int, m: np.ndarray, W: np.ndarray, g: tuple[np.ndarray, np.ndarray],
+               update: bool) -> None:
         """Accept the block up to and including ``index``; ``update``: new input there."""
         self.t, self.m, self.W = float(s.t[index]), float(m[index]), float(W[index])
         if update:
@@ -223,9 +234,10 @@ class PerformanceState:
         else:
             self.g_prev = (float(g[0][index]), float(g[1][index]))
 
-    def _restart(self, row: "Samples") -> None:
+    def _restart(self, row: Samples) -> None:
         """g just after an update at the one sample ``row`` (d = 0 there)."""
-        self.g_prev = tuple(float(v) for v in self.forcing(row, 0.0))
+        g0, g1 = self.forcing(row, 0.0)
+        self.g_prev = (float(g0), float(g1))
 
     def apply_input(self, U: float, s: Samples) -> None:
         """The input becomes ``U`` at the (committed) last sample ``s`` (length 1), whatever int k u is there.
@@ -235,16 +247,16 @@ class PerformanceState:
         newer one: the forcing just after the sample uses d = U - int k u there.
         """
         self.U = float(U)
-        self.g_prev = tuple(float(v[0]) for v in self.forcing(s, self.U - s.ku))
+        g0, g1 = self.forcing(s, self.U - s.ku)
+        self.g_prev = (float(g0[0]), float(g1[0]))
 
-    def snapshot(self) -> tuple[float, float, float, float, tuple[float, float]]:
+    def snapshot(self) -> State:
         """The state after the last committed sample, for :meth:`restore` (re-integration after a late
         acknowledgement)."""
-        return (self.t, self.m, self.W, self.U, tuple(self.g_prev))
+        return (self.t, self.m, self.W, self.U, self.g_prev)
 
-    def restore(self, snap: tuple[float, float, float, float, tuple[float, float]]) -> None:
-        self.t, self.m, self.W, self.U, g = snap
-        self.g_prev = tuple(g)
+    def restore(self, snap: State) -> None:
+        self.t, self.m, self.W, self.U, self.g_prev = snap
 
 
 class PerformanceTracker:
@@ -254,7 +266,7 @@ class PerformanceTracker:
     to the sample and applies an input update there if ``update``.
     """
 
-    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False) -> None:
         self.state = PerformanceState(design, c, robust)
         self.samples = 0
         self.event_times: list[float] = []

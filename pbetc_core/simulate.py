@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable, TypedDict
 
 import numpy as np
 
@@ -37,7 +37,13 @@ INVARIANTS = {
 }
 
 
-def dwell_statistics(event_times) -> dict:
+class DwellStatistics(TypedDict):
+    avg_dwell_s: float
+    min_dwell_s: float
+    max_dwell_s: float
+
+
+def dwell_statistics(event_times: Any) -> DwellStatistics:
     """avg/min/max of the inter-event intervals (avg = mean interval, as Table 1); NaN below two events."""
     dw = np.diff(np.asarray(event_times, dtype=float))
     if not dw.size:
@@ -55,9 +61,9 @@ class SimulationResult:
     sensor_period: float
     event_times: np.ndarray
     inputs: np.ndarray
-    traces: dict = field(repr=False)
-    invariant_violations: list = field(default_factory=list)
-    invariant_violation_counts: dict = field(default_factory=dict)
+    traces: dict[str, np.ndarray] = field(repr=False)
+    invariant_violations: list[dict[str, Any]] = field(default_factory=list)
+    invariant_violation_counts: dict[str, int] = field(default_factory=dict)
     engine: str = "modal"
     wall_s: float = 0.0
 
@@ -83,7 +89,7 @@ class SimulationResult:
     def barrier_respected(self) -> bool:
         return self.invariant_violation_counts.get("barrier", 0) == 0
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         return {
             "strategy": self.strategy, "c": self.c, "robust": self.robust, "horizon_s": self.horizon_s,
             "dt": self.dt, "sensor_period": self.sensor_period, "engine": self.engine,
@@ -93,7 +99,7 @@ class SimulationResult:
             "invariant_violation_counts": self.invariant_violation_counts,
         }
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         out = self.summary()
         out["event_times"] = self.event_times.tolist()
         out["inputs"] = self.inputs.tolist()
@@ -112,24 +118,26 @@ class _Recorder:
     FLUSH_SAMPLES = 1 << 16
     FLUSH_BLOCKS = 512
 
-    def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float):
+    def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float) -> None:
         self.trigger, self.every, self.tol_dwell = trigger, every, tolerance_dwell
-        self.rows = {k: [] for k in ("t", "norm_u", "V", "W", "m", "d2", "gamma", "barrier")}
-        self.violations: list = []
-        self.counts: dict = {}
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in ("t", "norm_u", "V", "W", "m", "d2", "gamma",
+                                                                   "barrier")}
+        self.violations: list[dict[str, Any]] = []
+        self.counts: dict[str, int] = {}
         self.seen = 0
-        self._pending: list = []
+        self._pending: list[tuple[np.ndarray, ...]] = []
         self._pending_samples = 0
         self._dwell_checked = 1  # events[i] - events[i-1] checked for i below this
 
-    def _violations(self, name, t, values, bad) -> list:
+    def _violations(self, name: str, t: np.ndarray, values: np.ndarray,
+                    bad: np.ndarray) -> list[tuple[float, str, float]]:
         if not bad.size:
             return []
         self.counts[name] = self.counts.get(name, 0) + int(bad.size)
         first = bad[: self.MAX_LISTED]
         return [(float(t[i]), name, float(values[i])) for i in first]
 
-    def block(self, s: Samples, res, event_index_in_block: int | None = None):
+    def block(self, s: Samples, res: BlockResult, event_index_in_block: int | None = None) -> None:
         """Record the ``res.consumed`` samples of ``s`` the trigger consumed, with its events
         (``res.events``, else one at ``event_index_in_block``)."""
         k = res.consumed
@@ -154,7 +162,7 @@ class _Recorder:
             self._check(blocks)
         self._check_dwell()
 
-    def _check(self, blocks: list) -> None:
+    def _check(self, blocks: list[tuple[np.ndarray, ...]]) -> None:
         tr, st = self.trigger, self.trigger.state
         if len(blocks) == 1:
             t, nu2, nw2, m, W, d, gamma, events = blocks[0]
@@ -189,11 +197,11 @@ class _Recorder:
             self._list(self._violations("dwell", times[1:], dwell, bad))
             self._dwell_checked = len(tr.events)
 
-    def _list(self, found: list) -> None:
+    def _list(self, found: list[tuple[float, str, float]]) -> None:
         for t, name, value in sorted(found, key=lambda v: v[0])[: self.MAX_LISTED - len(self.violations)]:
             self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": t, "value": value})
 
-    def traces(self) -> dict:
+    def traces(self) -> dict[str, np.ndarray]:
         self.flush()
         return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.rows.items()}
 
@@ -241,7 +249,11 @@ def _first_result(trigger: EventTrigger) -> BlockResult:
     return BlockResult(1, True, d, m, W, st.gamma_continuous(d, m, W))
 
 
-def _run_plain(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+ProgressCallback = Callable[[float], None] | None
+
+
+def _run_plain(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: _Recorder, u0: np.ndarray,
+               n_samples: int, stride: int, period: float, progress: ProgressCallback) -> None:
     u = np.array(u0, dtype=float)
     U = trigger.U
     report = max(1, n_samples // 200)
@@ -256,7 +268,8 @@ def _run_plain(model, F, trigger, rec, u0, n_samples, stride, period, progress):
             progress(n / n_samples)
 
 
-def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+def _run_modal(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: _Recorder, u0: np.ndarray,
+               n_samples: int, stride: int, period: float, progress: ProgressCallback) -> None:
     mp = model.modal()
     P = mp.from_modal  # u[first:] = P z
     first = mp.first
@@ -281,7 +294,7 @@ def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
             L = int(min(max(1, math.ceil(known / period - 1e-9) - n), n_samples - n))
         steps = stride * np.arange(1, L + 1)
         scale = np.linalg.norm(zs) + np.linalg.norm(e) + 1e-300
-        parts = [[], [], [], []]
+        parts: list[list[np.ndarray]] = [[], [], [], []]
         lo = 0
         while lo < L:  # geometric segments: fast modes die out, later segments keep fewer
             hi = min(L, max(2 * lo, lo + 1))

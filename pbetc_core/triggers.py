@@ -34,7 +34,7 @@ class BlockResult:
     m: np.ndarray
     W: np.ndarray
     gamma: np.ndarray
-    events: list | None = None
+    events: list[int] | None = None
     """Indices of every event in the consumed samples (several when blocks were evaluated ahead)."""
 
 
