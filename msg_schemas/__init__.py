@@ -30,6 +30,14 @@ from .codec import (
     stamp_to_nanoseconds,
     stamp_to_seconds,
 )
+from .telemetry import (
+    CURVE_FRAME,
+    TELEMETRY_FRAME,
+    decode_curve,
+    decode_vector,
+    encode_curve,
+    encode_vector,
+)
 
 # rmw enum values (rmw/types.h), as rosbag2 wrote them up to metadata version 8.
 _HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2}
@@ -115,6 +123,22 @@ class Topic:
 
         return schema_text(self.type_name)
 
+    @property
+    def relative(self) -> bool:
+        """A relative name (no leading ``/``): it resolves in the node's namespace (``-r __ns:=/line_a``)."""
+        return not self.name.startswith("/")
+
+    def resolved(self, namespace: str = "/") -> str:
+        """The fully qualified name in ``namespace``, as rcl resolves it (absolute names are unchanged)."""
+        if not self.relative:
+            return self.name
+        return f"{namespace.rstrip('/')}/{self.name}"
+
+    def matches(self, name: str) -> bool:
+        """Whether a fully qualified name (from a bag or the graph) is this topic, in any namespace for a
+        relative one."""
+        return name == self.name if not self.relative else name.endswith(f"/{self.name}")
+
 
 PROFILE = Topic(
     "/pbetc/profile", "sensor_msgs/msg/Image", Qos("reliable", "keep_last", 1000, "volatile")
@@ -128,13 +152,28 @@ CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", Qos("best_effort", "keep_last
 DIAGNOSTICS = Topic(
     "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos("reliable", "keep_last", 10, "volatile")
 )
-ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, CLOCK, DIAGNOSTICS)
+
+# -- telemetry: plottable series the monitor publishes at ``telemetry.rate`` Hz of simulation time
+# (msg_schemas/README.md, "Telemetry"). Relative names, so a node's namespace applies to them.
+TELEMETRY_QOS = Qos("reliable", "keep_last", 100, "volatile")
+TELEMETRY_LYAPUNOV = Topic("pbetc/telemetry/lyapunov", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = V(t), y = e^{-b* t} V0 (the barrier), z = W(t), recomputed by the monitor (abx), (hhf), (aacbnmh)."""
+TELEMETRY_TRIGGER = Topic("pbetc/telemetry/trigger", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = m(t), y = W(t), z = V(t) as the trigger reported them on /diagnostics (one message per trigger status)."""
+TELEMETRY_INPUT = Topic("pbetc/telemetry/input", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = U(t), the held boundary input; y = updates so far (t = 0 included); z = t_j of the last update."""
+TELEMETRY_PROFILE = Topic("pbetc/telemetry/profile", "visualization_msgs/msg/Marker", TELEMETRY_QOS)
+"""u(x, t) as a LINE_STRIP through (x_i, u(x_i, t), 0)."""
+TELEMETRY_TOPICS: tuple[Topic, ...] = (TELEMETRY_LYAPUNOV, TELEMETRY_TRIGGER, TELEMETRY_INPUT, TELEMETRY_PROFILE)
+
+ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, CLOCK, DIAGNOSTICS) + TELEMETRY_TOPICS
 
 __all__ = [
     "ALL_TOPICS",
     "BOUNDARY_FRAME",
     "BOUNDARY_INPUT",
     "CLOCK",
+    "CURVE_FRAME",
     "DIAGNOSTICS",
     "LEVEL_ERROR",
     "LEVEL_OK",
@@ -147,13 +186,24 @@ __all__ = [
     "Qos",
     "RateLimitedWarner",
     "StreamChecker",
+    "TELEMETRY_FRAME",
+    "TELEMETRY_INPUT",
+    "TELEMETRY_LYAPUNOV",
+    "TELEMETRY_PROFILE",
+    "TELEMETRY_QOS",
+    "TELEMETRY_TOPICS",
+    "TELEMETRY_TRIGGER",
     "Topic",
     "decode_boundary_input",
+    "decode_curve",
     "decode_profile",
     "decode_status",
+    "decode_vector",
     "encode_boundary_input",
+    "encode_curve",
     "encode_profile",
     "encode_status",
+    "encode_vector",
     "seconds_to_stamp",
     "stamp_to_nanoseconds",
     "stamp_to_seconds",

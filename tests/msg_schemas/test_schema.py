@@ -25,6 +25,10 @@ def sample(topic):
         from rosgraph_msgs.msg import Clock
 
         return Clock(clock=ms.seconds_to_stamp(12.5))
+    if topic is ms.TELEMETRY_PROFILE:
+        return ms.encode_curve(0.25, np.linspace(0.0, 1.0, 11), u)
+    if topic in ms.TELEMETRY_TOPICS:
+        return ms.encode_vector(0.05, 1.5e-3, 2.5e-3, -1.0)
     return ms.encode_status("pbetc/plant", ms.LEVEL_ERROR, "diverged", {"n": 3, "x": 0.1}, 7.0)
 
 

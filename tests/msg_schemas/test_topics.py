@@ -9,7 +9,7 @@ import yaml
 import msg_schemas as ms
 
 ROS_MODULES = ("rclpy", "rosidl", "builtin_interfaces", "std_msgs", "sensor_msgs",
-               "geometry_msgs", "rosgraph_msgs", "diagnostic_msgs")
+               "geometry_msgs", "rosgraph_msgs", "diagnostic_msgs", "visualization_msgs")
 
 
 def test_import_does_not_pull_ros():
@@ -30,7 +30,7 @@ def test_contract_constants():
     assert ms.BOUNDARY_INPUT.qos == ms.Qos("reliable", "keep_last", 100, "volatile")
     assert ms.CLOCK.name == "/clock" and ms.CLOCK.qos == ms.Qos("best_effort", "keep_last", 1, "volatile")
     assert ms.DIAGNOSTICS.qos == ms.Qos("reliable", "keep_last", 10, "volatile")
-    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS)
+    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS) + ms.TELEMETRY_TOPICS
     with pytest.raises(AttributeError):
         ms.PROFILE.name = "/x"
     with pytest.raises(ValueError):
