@@ -26,6 +26,7 @@ from pbetc_core.simulate import dwell_statistics
 from .common import profile_publishers, run_node
 from .node import PbetcNode, ProfileStream
 from .summaries import MonitorSummary
+from .telemetry import TelemetryPublisher, telemetry_rate
 
 
 class MonitorNode(PbetcNode):
@@ -61,6 +62,10 @@ class MonitorNode(PbetcNode):
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
+        # plottable telemetry (pbetc_ros/telemetry.py)
+        rate = telemetry_rate(self.param("telemetry.rate", 20.0, "Hz of simulation time of the pbetc/telemetry/* "
+                                         "topics (0: off; at most half the sensor rate)"), self.period)
+        self.telemetry = TelemetryPublisher(self, rate, self.design.plant.grid.x)
 
     @staticmethod
     def _key(t: float) -> int:
@@ -73,6 +78,7 @@ class MonitorNode(PbetcNode):
         t, u = got
         self.cpu.mark()
         self.pending.append(self.functionals(t, u))
+        self.telemetry.on_profile(t, u)
         self.drain()
 
     def on_input(self, msg: Any) -> None:
@@ -98,6 +104,7 @@ class MonitorNode(PbetcNode):
         if self.inputs_complete >= int(v.get("updates", 0)):  # every input up to that status has arrived
             self.confirmed_t = max(self.confirmed_t, t)
         self.trigger_reported[self._key(t)] = (float(v["V"]), float(v["W"]))
+        self.telemetry.on_trigger_status(v)
         self.drain()
 
     def drain(self) -> None:
@@ -112,6 +119,7 @@ class MonitorNode(PbetcNode):
             if sent is not None:
                 self.max_input_diff = max(self.max_input_diff, abs(sent - st.U))
             self.processed += 1
+            self.telemetry.on_sample(t, self.V, self.W, self.tracker)
             if self.tracker.barrier_violated():
                 self.barrier_violations += 1
                 self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
@@ -139,6 +147,7 @@ class MonitorNode(PbetcNode):
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
             "crosscheck_max_rel_W": self.max_rel_W, "max_input_difference": self.max_input_diff,
             "profile_publishers": profile_publishers(self),
+            "telemetry_rate_hz": self.telemetry.rate, "telemetry_sent": dict(self.telemetry.sent),
             "event_times": times.tolist(),
         }
 

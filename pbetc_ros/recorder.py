@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -40,11 +41,13 @@ class RecorderNode(PbetcNode):
         names = list(self.param("record.topics", [t.name for t in ms.ALL_TOPICS], "topics to record"))
         if self.profile_every < 1:
             raise ParameterError(f"violated: record.profile_every >= 1 (got {self.profile_every})")
-        known = {t.name: t for t in ms.ALL_TOPICS}
+        # relative names (pbetc/telemetry/*) resolve in this node's namespace; the bag holds fully qualified names
+        known = {t.name: t for t in ms.ALL_TOPICS} | {self.resolve_topic_name(t.name): t for t in ms.ALL_TOPICS}
         unknown = [n for n in names if n not in known]
         if unknown:
             raise ParameterError(f"violated: record.topics must be pbetc topics ({', '.join(known)}); got {unknown}")
-        topics = [known[n] for n in names]
+        topics = list({self.resolve_topic_name(n): replace(known[n], name=self.resolve_topic_name(n))
+                       for n in names}.values())
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {CONFIG_KEY: self.cfg.to_yaml(), PROFILE_EVERY_KEY: str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}

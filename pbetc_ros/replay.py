@@ -44,7 +44,7 @@ def replay(bag: str, *, rate: float = 1.0, topics: list[str] | None = None, wait
     if not rate > 0:
         raise BagError(f"--rate must be > 0 (got {rate!r})")
     info = bag_info(bag)
-    known = {t.name: t for t in ms.ALL_TOPICS}
+    known = {t.resolved(): t for t in ms.ALL_TOPICS}  # as recorded from the root namespace
     missing = [n for n in (topics or []) if n not in info["topics"]]
     if missing:
         raise BagError(f"topics not in the bag {bag}: {', '.join(missing)}")

@@ -88,6 +88,8 @@ class MonitorSummary(TypedDict):
     crosscheck_max_rel_W: float
     max_input_difference: float
     profile_publishers: int
+    telemetry_rate_hz: float  # of the pbetc/telemetry/* series, Hz of simulation time (0: off)
+    telemetry_sent: dict[str, int]
     event_times: list[float]
 
 
