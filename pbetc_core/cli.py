@@ -24,7 +24,7 @@ from .simulate import SimulationResult, simulate
 from .strategy import STRATEGIES
 from .validation import ParameterError
 
-__all__ = ["main", "build_parser", "register", "COMMAND_GROUP"]
+__all__ = ["main", "build_parser", "register", "add_config_arguments", "add_quiet_argument", "COMMAND_GROUP"]
 
 COMMAND_GROUP = "pbetc.commands"
 """Entry-point group of command providers: ``name = "module:register"``, ``register(subparsers)``."""
@@ -78,7 +78,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config(args)
     scenario = cfg.scenario(sensor_period=args.sensor_period, allow_violations=args.allow_design_violations)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     label = str(scenario.strategy)
     res = simulate(scenario, horizon=args.horizon, engine=args.engine, progress=lambda f: progress(label, f))
     progress.done()
@@ -130,7 +130,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     from .report import format_table, table1
 
     cfg = _config(args)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     rows = table1(cfg, horizon=args.horizon, engine=args.engine, allow_violations=args.allow_design_violations,
                   progress=progress)
     progress.done()
@@ -147,7 +147,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
     from .report import figures
 
     cfg = _config(args)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     paths = figures(cfg, Path(args.out), horizon=args.horizon, allow_violations=args.allow_design_violations,
                     progress=progress)
     progress.done()
@@ -165,6 +165,11 @@ def add_config_arguments(p: argparse.ArgumentParser, strategy: bool = True, allo
     if strategy:
         p.add_argument("--strategy", choices=STRATEGIES, help="trigger (overrides trigger.strategy)")
         p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight c >= 0 (overrides trigger.c)")
+
+
+def add_quiet_argument(p: argparse.ArgumentParser) -> None:
+    """--quiet: no live status line (:class:`~pbetc_core.output.Progress`; it is off anyway off a terminal)."""
+    p.add_argument("--quiet", action="store_true", help="no live status line (off anyway when not on a terminal)")
 
 
 if TYPE_CHECKING:
@@ -191,6 +196,7 @@ def register(sub: SubParsers) -> None:
                    help="modal: exact block propagation (default); plain: step-by-step reference")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON (undefined values are null)")
     p.add_argument("--plot", metavar="FILE.png", help="write V, ||u||, dwell times and updates as a PNG")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("table", help="the paper's Table 1 with the paper's values")
@@ -198,12 +204,14 @@ def register(sub: SubParsers) -> None:
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
     p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
     p.add_argument("--json", metavar="FILE", help="write rows as JSON")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_table)
 
     p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
     add_config_arguments(p, strategy=False)
     p.add_argument("--out", default="figures", metavar="DIR", help="output folder (default ./figures)")
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_figures)
 
 

@@ -69,16 +69,28 @@ def write_json(path: str | Path, payload: Any) -> None:
 
 
 class Progress:
-    """One refreshing status line on a terminal (a tqdm bar); silent when the stream is not a terminal.
+    """One refreshing status line on a terminal (a tqdm bar); silent unless both stdout and the stream are
+    terminals (``enabled=None``), or when ``enabled=False`` (a command's ``--quiet``).
 
     ``progress(label, fraction, **fields)`` moves the bar to ``fraction`` of the work under
     ``label`` and shows ``fields`` (e.g. ``updates=7``) after it; ``done()`` removes the line.
     """
 
-    def __init__(self, stream: IO[str] = sys.stderr, enabled: bool | None = None) -> None:
-        self.stream = stream
-        self.enabled = stream.isatty() if enabled is None else enabled
+    def __init__(self, stream: IO[str] | None = None, enabled: bool | None = None) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = self.on_terminal(self.stream) if enabled is None else enabled
         self._bar: tqdm[Any] | None = None
+
+    @staticmethod
+    def on_terminal(stream: IO[str]) -> bool:
+        """Whether both stdout and ``stream`` are terminals (a redirected or piped output gets no live line)."""
+        def tty(s: IO[str] | None) -> bool:
+            try:
+                return s is not None and s.isatty()
+            except (AttributeError, ValueError):  # closed or detached
+                return False
+
+        return tty(sys.stdout) and tty(stream)
 
     def __call__(self, label: str, fraction: float, **fields: Any) -> None:
         if not self.enabled:

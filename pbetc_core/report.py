@@ -24,11 +24,12 @@ def run_cell(config: Config, family: Family | str, c: float, *, horizon: float, 
     return simulate(scenario, horizon=horizon, engine=engine, progress=progress)
 
 
-def _labelled(progress: Callable[[str, float], None] | None, label: str) -> Callable[[float], None] | None:
-    """A per-run progress callback that reports under ``label``."""
+def _labelled(progress: Callable[[str, float], None] | None, label: str, index: int = 0,
+              count: int = 1) -> Callable[[float], None] | None:
+    """A per-run progress callback that reports run ``index`` of ``count`` under ``label``, as the overall fraction."""
     if progress is None:
         return None
-    return lambda fraction: progress(label, fraction)
+    return lambda fraction: progress(label, (index + fraction) / count)
 
 
 def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] = ("cetc", "petc", "stc"),
@@ -36,19 +37,21 @@ def table1(config: Config, *, horizon: float = 500.0, families: tuple[str, ...] 
            progress: Callable[[str, float], None] | None = None) -> list[dict[str, Any]]:
     """Rows {strategy, c, updates, avg_dwell_s, paper_avg_dwell_s, ...} of Table 1."""
     rows = []
-    for family in families:
-        for c in cs:
-            res = run_cell(config, family, c, horizon=horizon, engine=engine, allow_violations=allow_violations,
-                           progress=_labelled(progress, f"{family} c={c:g}"))
-            paper = dict(zip(TABLE1_C, TABLE1_PAPER_AVG_DWELL_S[family])).get(c)
-            rows.append({
-                "strategy": family, "c": c, "updates": res.updates, "avg_dwell_s": res.avg_dwell_s,
-                "min_dwell_s": res.min_dwell_s, "paper_avg_dwell_s": paper,
-                "relative_deviation": (res.avg_dwell_s - paper) / paper if paper else None,
-                "paper_updates_at_most": (1 + math.floor(horizon / paper + 1e-9)) if paper else None,
-                "barrier_respected": res.barrier_respected,
-                "invariant_violations": res.invariant_violation_counts, "wall_s": res.wall_s,
-            })
+    cells = [(family, c) for family in families for c in cs]
+    for k, (family, c) in enumerate(cells):
+        # one cell of Table 1: the line names the cell (k of N), the bar shows the whole table
+        res = run_cell(config, family, c, horizon=horizon, engine=engine, allow_violations=allow_violations,
+                       progress=_labelled(progress, f"cell {k + 1}/{len(cells)}: {family.upper()} c={c:g}",
+                                          k, len(cells)))
+        paper = dict(zip(TABLE1_C, TABLE1_PAPER_AVG_DWELL_S[family])).get(c)
+        rows.append({
+            "strategy": family, "c": c, "updates": res.updates, "avg_dwell_s": res.avg_dwell_s,
+            "min_dwell_s": res.min_dwell_s, "paper_avg_dwell_s": paper,
+            "relative_deviation": (res.avg_dwell_s - paper) / paper if paper else None,
+            "paper_updates_at_most": (1 + math.floor(horizon / paper + 1e-9)) if paper else None,
+            "barrier_respected": res.barrier_respected,
+            "invariant_violations": res.invariant_violation_counts, "wall_s": res.wall_s,
+        })
     return rows
 
 

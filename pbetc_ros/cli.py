@@ -13,13 +13,13 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
-from pbetc_core.cli import SubParsers, add_config_arguments
+from pbetc_core.cli import SubParsers, add_config_arguments, add_quiet_argument
 from pbetc_core.output import strict_json, write_json
 from pbetc_core.validation import ParameterError
 
 __all__ = ["register", "NODES"]
 
-NODES = ("plant", "trigger", "monitor", "recorder")
+NODES = ("plant", "trigger", "monitor", "recorder", "viz")
 """The node executables (``ros2 run pbetc_ros <node>``)."""
 
 
@@ -98,6 +98,11 @@ def register(sub: SubParsers) -> None:
                    help="record every N-th profile message (default 1: all)")
     p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON (undefined values are null)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="also run the viz node: a Foxglove WebSocket server on 127.0.0.1 (the address is printed)")
+    p.add_argument("--foxglove-port", type=int, default=8765, metavar="PORT",
+                   help="port of the Foxglove server (default 8765; 0: any free port)")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")

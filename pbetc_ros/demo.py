@@ -34,7 +34,8 @@ from .analysis import analyze_bag
 from .launch import Graph, NodeProcess, private_domain_id
 from .summaries import NodeOutcome, status_key
 
-__all__ = ["DemoSummary", "DEMO_KEYS", "StatusWatcher", "run_graph", "summarize", "print_summary", "demo"]
+__all__ = ["DemoSummary", "DEMO_KEYS", "FOXGLOVE_LAYOUT", "StatusWatcher", "run_graph", "live_fields", "summarize",
+           "print_summary", "demo"]
 
 
 class CrashReport(TypedDict):
@@ -90,6 +91,9 @@ class DemoBagSummary(DemoSummary, total=False):
     out_dir: str
 
 
+FOXGLOVE_LAYOUT = "docs/foxglove/pbetc_layout.json"
+"""The Foxglove layout shipped in the repository (same panels for the live view and a demo bag)."""
+
 DEMO_KEYS: tuple[str, ...] = tuple(sorted(DemoSummary.__required_keys__))
 """Keys every demo summary has."""
 
@@ -136,7 +140,9 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
               progress: Callable[[float], None] | None = None, extra: dict[str, Any] | None = None,
               record: bool = False, compression: str = "zstd", profile_every: int = 1,
-              after_start: Callable[[Graph], None] | None = None) -> dict[str, Any]:
+              after_start: Callable[[Graph], None] | None = None, viz: dict[str, Any] | None = None,
+              on_viz_ready: Callable[[dict[str, Any]], None] | None = None,
+              live: Callable[[float, dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
     ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
 
@@ -144,6 +150,10 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     ``after_start(graph)`` runs once the plant's clock has started (fault studies use it). Only the
     plant's death aborts the run; a trigger, monitor or recorder that dies is left out of the waits
     and reported as crashed by :func:`summarize`.
+    ``viz``: parameters of a viz node (Foxglove server, :mod:`pbetc_ros.viz`), started before the monitor
+    (so stopped after it) and awaited until it listens (``on_viz_ready(its status values)``); the plant
+    does not wait for it. A viz node that cannot listen raises ParameterError with its message.
+    ``live(fraction, fields)``: called while waiting for the horizon with :func:`live_fields`.
     """
     params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
                               "loop.real_time_factor": float(real_time_factor)}
@@ -163,6 +173,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
                                                   "record.compression": compression,
                                                   "record.profile_every": int(profile_every)})
             peers.append("recorder")
+        if viz is not None:
+            _start_viz(graph, watcher, viz, on_viz_ready)
         monitor = graph.start("monitor")
         trigger = graph.start("trigger")
         plant = graph.start("plant", **{"loop.wait_for": peers})
@@ -173,11 +185,15 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             after_start(graph)
         t0 = time.monotonic()
         wall = horizon / real_time_factor
+        first = (float(watcher.values("pbetc/plant").get("sim_time", 0.0)), t0)
 
         def finished() -> bool:
             v = watcher.values("pbetc/plant")
+            fraction = min(1.0, float(v.get("sim_time", 0.0)) / horizon)
             if progress:
-                progress(min(1.0, float(v.get("sim_time", 0.0)) / horizon))
+                progress(fraction)
+            if live:
+                live(fraction, live_fields(watcher, horizon, first))
             return bool(v.get("finished"))
 
         watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", (plant,))
@@ -211,6 +227,36 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     if record:
         result["bag"] = str(Path(out) / "bag")
     return result
+
+
+def _start_viz(graph: Graph, watcher: StatusWatcher, params: dict[str, Any],
+               on_ready: Callable[[dict[str, Any]], None] | None) -> None:
+    """Start the viz node and wait until it listens; its named error (exit code 2) becomes a ParameterError."""
+    node = graph.start("viz", **params)
+    try:
+        watcher.wait(lambda: watcher.values("pbetc/viz").get("port", 0) > 0, 60.0, "the viz node to listen", (node,))
+    except RuntimeError:
+        errors = [line for line in node.output().splitlines() if line.startswith("viz: error:")]
+        if node.proc.returncode == 2 and errors:
+            raise ParameterError(errors[-1].removeprefix("viz: error: ")) from None
+        raise
+    if on_ready is not None:
+        on_ready(watcher.values("pbetc/viz"))
+
+
+def live_fields(watcher: StatusWatcher, horizon: float, first: tuple[float, float]) -> dict[str, Any]:
+    """The demo's live line: simulation time / horizon, real-time factor achieved since ``first`` =
+    (simulation time, monotonic wall time), updates, V / barrier and lost samples, from the statuses."""
+    p, tv = watcher.values("pbetc/plant"), watcher.values("pbetc/trigger")
+    sim = float(p.get("sim_time", 0.0))
+    elapsed = time.monotonic() - first[1]
+    V, barrier = tv.get("V"), tv.get("barrier")
+    return {"t": f"{sim:.1f}/{horizon:g} s",
+            "rtf": f"{(sim - first[0]) / elapsed:.2f}" if elapsed > 0.5 and sim > first[0] else "-",
+            "updates": tv.get("updates", 0),
+            "V/barrier": f"{V / barrier:.3g}" if isinstance(V, float) and isinstance(barrier, float) and barrier
+            else "-",
+            "lost": tv.get("lost_samples", 0)}
 
 
 def message_sizes(nodes: int) -> dict[str, int]:
@@ -347,6 +393,11 @@ def print_summary(summary: DemoBagSummary, stream: IO[str] = sys.stdout) -> None
     w(f"  node exit codes        {s['exit_codes']}\n")
 
 
+def _announce_viz(values: dict[str, Any]) -> None:
+    print(f"pbetc demo: Foxglove live view on ws://{values.get('host', '127.0.0.1')}:{values['port']} "
+          f"(Foxglove: Open connection > Foxglove WebSocket; layout {FOXGLOVE_LAYOUT})", flush=True)
+
+
 def demo(args: argparse.Namespace) -> int:
     for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
                      (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
@@ -361,18 +412,20 @@ def demo(args: argparse.Namespace) -> int:
     strategy = cfg.strategy
     cfg.scenario(sensor_period=args.sensor_period, coarse=True)  # fail here, with the CLI's message, before any process
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
+    viz = {"viz.port": args.foxglove_port} if args.foxglove else None
     run = run_graph(out, params_file, strategy=strategy.name, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                    progress=lambda f: progress(strategy.name, f), record=not args.no_record,
-                    compression=args.compression, profile_every=args.profile_every)
+                    live=lambda f, fields: progress(strategy.name, f, **fields), record=not args.no_record,
+                    compression=args.compression, profile_every=args.profile_every, viz=viz,
+                    on_viz_ready=_announce_viz)
     progress.done()
     summary = summarize(run, args.horizon)
     if args.compare_regular and strategy.performance:
         regular = strategy.regular().name
         run_r = run_graph(out / "regular", params_file, strategy=regular, c=0.0, horizon=args.horizon,
                           real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                          progress=lambda f: progress(regular, f))
+                          live=lambda f, fields: progress(regular, f, **fields))
         progress.done()
         reg = summarize(run_r, args.horizon)
         summary.update(regular_strategy=regular, regular_updates=reg["updates"],

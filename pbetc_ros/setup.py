@@ -11,7 +11,7 @@ from setuptools import setup
 
 here = Path(__file__).resolve().parent
 root = here.parent
-EXECUTABLES = ["plant", "trigger", "monitor", "recorder"]
+EXECUTABLES = ["plant", "trigger", "monitor", "recorder", "viz"]
 
 setup(
     name="pbetc_ros",

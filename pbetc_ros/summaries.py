@@ -15,8 +15,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypedDict
 
-__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "NodeOutcome", "status_key",
-           "status_values", "read_summary"]
+__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "VizSummary", "NodeOutcome",
+           "status_key", "status_values", "read_summary"]
 
 
 class PlantSummary(TypedDict):
@@ -103,6 +103,19 @@ class RecorderSummary(TypedDict):
     bytes: dict[str, int]
     profile_every: int
     written_total: int
+
+
+class VizSummary(TypedDict):
+    node: str
+    cpu_s: float
+    host: str
+    port: int  # the port listened on (the actual one when viz.port is 0)
+    channels: list[str]
+    forwarded: dict[str, int]  # messages logged to the Foxglove channel, per topic
+    dropped: dict[str, int]  # profile curves over viz.profile_max_rate, unstamped messages
+    subscriptions: int  # client subscriptions now
+    subscribed_total: int
+    sim_time: float  # simulation time of the latest forwarded message
 
 
 class NodeOutcome(TypedDict):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-EXECUTABLES = ("plant", "trigger", "monitor", "recorder")
+EXECUTABLES = ("plant", "trigger", "monitor", "recorder", "viz")
 
 
 def resolve(prefix_path: str, exe: str) -> Path:
