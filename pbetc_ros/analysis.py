@@ -21,7 +21,7 @@ from pbetc_core.validation import ParameterError
 
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, bag_info, decode, read_messages
 
-__all__ = ["BagAnalysis", "TopicStats", "analyze_bag", "plot_analysis", "print_analysis"]
+__all__ = ["BagAnalysis", "TopicStats", "TelemetryAnalysis", "analyze_bag", "plot_analysis", "print_analysis"]
 _TRACE_POINTS = 5000
 
 
@@ -39,6 +39,7 @@ class BagAnalysis(TypedDict, total=False):
     topics: dict[str, TopicStats]
     updates: int
     event_times: list[float]
+    event_inputs: list[float]  # U_j at event_times
     avg_dwell_s: float
     min_dwell_s: float
     max_dwell_s: float
@@ -52,6 +53,23 @@ class BagAnalysis(TypedDict, total=False):
     max_V_over_barrier: float | None
     profile_gaps: int
     traces: dict[str, Any]
+    telemetry: TelemetryAnalysis
+    strategy: str
+    c: float
+
+
+class TelemetryAnalysis(TypedDict):
+    """The ``pbetc/telemetry/*`` series in the bag (msg_schemas/README.md, "Telemetry"), decimated for plots."""
+
+    topics: dict[str, str]  # kind (lyapunov, trigger, input, profile) -> bag topic name
+    counts: dict[str, int]
+    rate_hz: dict[str, float | None]  # simulation time, from the stamps
+    lyapunov: dict[str, list[float]]  # t, V, barrier, W (monitor)
+    trigger: dict[str, list[float]]  # t, m, W, V (the trigger's status)
+    input: dict[str, list[float]]  # t, U, updates, last_event_t
+    profile: dict[str, Any]  # the last curve: t, x, u
+    offline_compared: int  # telemetry stamps that match a recorded profile stamp
+    max_rel_V_vs_offline: float | None  # telemetry V against V recomputed offline at those stamps
 
 
 def _decimate(n: int) -> np.ndarray:
@@ -79,6 +97,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     prof_u: list[np.ndarray] = []
     inputs: list[tuple[int, float, int]] = []
     rejected: dict[str, int] = {}
+    telemetry = _TelemetryCollector()
     for msg in read_messages(bag_path):
         obj = decode(msg)
         try:
@@ -95,6 +114,8 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             elif msg.topic == ms.BOUNDARY_INPUT.name:
                 _, U, j = ms.decode_boundary_input(obj)
                 inputs.append((t_ns, U, j))
+            else:
+                telemetry.add(msg.topic, obj)
         except ms.DecodeError as exc:
             rejected[f"{msg.topic}:{exc.reason}"] = rejected.get(f"{msg.topic}:{exc.reason}", 0) + 1
     topics: dict[str, TopicStats] = {
@@ -118,6 +139,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     norm_u = np.sqrt(Grid(profiles.shape[1]).norm2(profiles)) if len(order) else np.zeros(0)
     result: BagAnalysis = {
         "path": info["path"], "topics": topics, "updates": len(inputs), "event_times": ev,
+        "event_inputs": [U for _, U, _ in inputs],
         **dwell_statistics(ev),  # type: ignore[typeddict-item]
         "sensor_period_s": period, "horizon_s": horizon, "reduction_factor": reduction,
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
@@ -142,6 +164,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
         else:
             F = ProfileFunctionals(design)
             strategy = cfg.strategy
+            result["strategy"], result["c"] = strategy.name, float(cfg.effective_c)
             tracker = PerformanceTracker(design, cfg.effective_c, strategy.robust)
             S = F(p_t, profiles)
             updates = {t for t, _, _ in inputs}
@@ -149,6 +172,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             barrier = tracker.state.barrier(p_t)
             violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
             traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
+            telemetry.compare(p_ns, V)
             result["barrier_respected"] = not violated
             result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
             unmatched = len(updates - set(p_ns.tolist()))
@@ -160,7 +184,67 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
                 reason = f"{result['profile_gaps']} gaps in the profile stamps: m integrated across them"
     result["barrier_note"] = reason
     result["traces"] = traces
+    result["telemetry"] = telemetry.result(stamps)
     return result
+
+
+class _TelemetryCollector:
+    """Collects the telemetry series of a bag (any namespace) while analyze_bag reads it."""
+
+    KINDS = {"lyapunov": ms.TELEMETRY_LYAPUNOV, "trigger": ms.TELEMETRY_TRIGGER, "input": ms.TELEMETRY_INPUT,
+             "profile": ms.TELEMETRY_PROFILE}
+    FIELDS = {"lyapunov": ("V", "barrier", "W"), "trigger": ("m", "W", "V"),
+              "input": ("U", "updates", "last_event_t")}
+
+    def __init__(self) -> None:
+        self.topics: dict[str, str] = {}
+        self.series: dict[str, list[tuple[float, float, float, float]]] = {k: [] for k in self.FIELDS}
+        self.profiles = 0
+        self.last_curve: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.compared = 0
+        self.max_rel_V: float | None = None
+
+    def add(self, topic: str, obj: Any) -> None:
+        kind = next((k for k, t in self.KINDS.items() if t.matches(topic)), None)
+        if kind is None:
+            return
+        self.topics.setdefault(kind, topic)
+        if kind == "profile":
+            self.profiles += 1
+            curve = ms.decode_curve(obj)
+            if self.last_curve is None or curve[0] >= self.last_curve[0]:
+                self.last_curve = curve
+        else:
+            self.series[kind].append(ms.decode_vector(obj))
+
+    def compare(self, p_ns: np.ndarray, V: np.ndarray) -> None:
+        """Telemetry V against V recomputed offline at the same stamps (the profiles' ones)."""
+        rows = self.series["lyapunov"]
+        if not rows or not len(p_ns):
+            return
+        t_ns = np.array([round(r[0] * 1e9) for r in rows], dtype=np.int64)
+        at = np.clip(np.searchsorted(p_ns, t_ns), 0, len(p_ns) - 1)
+        same = p_ns[at] == t_ns
+        if same.any():
+            tel = np.array([r[1] for r in rows])[same]
+            ref = V[at[same]]
+            self.compared = int(same.sum())
+            self.max_rel_V = float(np.max(np.abs(tel - ref) / np.maximum(np.abs(ref), 1e-300)))
+
+    def result(self, stamps: dict[str, list[int]]) -> TelemetryAnalysis:
+        out: dict[str, Any] = {}
+        for kind, fields in self.FIELDS.items():
+            rows = sorted(self.series[kind])
+            idx = _decimate(len(rows))
+            arr = np.array(rows, dtype=float).reshape(-1, 4)[idx]
+            out[kind] = {"t": arr[:, 0].tolist(), **{f: arr[:, i + 1].tolist() for i, f in enumerate(fields)}}
+        curve = self.last_curve
+        return {"topics": dict(self.topics),
+                "counts": {k: (self.profiles if k == "profile" else len(self.series[k])) for k in self.KINDS},
+                "rate_hz": {k: _rate(stamps.get(self.topics[k], [])) if k in self.topics else None for k in self.KINDS},
+                "lyapunov": out["lyapunov"], "trigger": out["trigger"], "input": out["input"],
+                "profile": {"t": curve[0], "x": curve[1].tolist(), "u": curve[2].tolist()} if curve else {},
+                "offline_compared": self.compared, "max_rel_V_vs_offline": self.max_rel_V}
 
 
 def print_analysis(result: BagAnalysis, bag: str) -> None:
@@ -182,10 +266,24 @@ def print_analysis(result: BagAnalysis, bag: str) -> None:
     held = result.get("barrier_respected")
     print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
           + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+    tel = result.get("telemetry")
+    if tel and tel["topics"]:
+        rates = ", ".join(f"{k} {tel['counts'][k]} at {r:.2f} Hz" if isinstance(r := tel["rate_hz"][k], float)
+                          else f"{k} {tel['counts'][k]}" for k in _TelemetryCollector.KINDS if k in tel["topics"])
+        print(f"  telemetry (sim time): {rates}")
+        ly, inp = tel["lyapunov"], tel["input"]
+        if ly["t"]:
+            print(f"    last at t = {ly['t'][-1]:g} s: V = {ly['V'][-1]:.6g}, barrier = {ly['barrier'][-1]:.6g}, "
+                  f"W = {ly['W'][-1]:.6g}" + (f", U = {inp['U'][-1]:.6g}, updates {inp['updates'][-1]:.0f}"
+                                              if inp["t"] else ""))
+        if tel["max_rel_V_vs_offline"] is not None:
+            print(f"    telemetry V vs V recomputed offline: max relative difference "
+                  f"{tel['max_rel_V_vs_offline']:.2e} over {tel['offline_compared']} stamps")
 
 
 def plot_analysis(result: BagAnalysis, out_dir: Path | str) -> list[Path]:
-    """PNGs of an analyze_bag result: V vs barrier (log y), ||u||, dwell times, cumulative updates."""
+    """PNGs of an analyze_bag result, with the event instants t_j marked: V vs the barrier (log y), ||u|| (log y),
+    dwell times, cumulative updates and, when the bag has them, the telemetry series (telemetry.png)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,7 +292,12 @@ def plot_analysis(result: BagAnalysis, out_dir: Path | str) -> list[Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tr, ev = result["traces"], result["event_times"]
+    run = f"{result.get('strategy', '?')} c={result.get('c', float('nan')):g}" if "strategy" in result else ""
     written: list[Path] = []
+
+    def events(ax: Any, label: bool = True) -> None:
+        for i, t in enumerate(ev):
+            ax.axvline(t, color="0.55", lw=0.8, ls=":", label="events $t_j$" if label and i == 0 else None)
 
     def save(fig: Any, name: str) -> None:
         path = out_dir / name
@@ -203,24 +306,73 @@ def plot_analysis(result: BagAnalysis, out_dir: Path | str) -> list[Path]:
         plt.close(fig)
         written.append(path)
 
-    if tr.get("V") is not None:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        ax.semilogy(tr["t"], tr["barrier"], "k--", label="barrier e^{-b* t} V(0)")
-        ax.semilogy(tr["t"], tr["V"], label="V(t)")
-        ax.set(xlabel="t [s]", ylabel="V", title="Lyapunov function and performance barrier")
-        ax.legend()
-        save(fig, "v_barrier.png")
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(tr["t"], tr["norm_u"])
-    ax.set(xlabel="t [s]", ylabel="||u||", title="L2 norm of the profile")
-    save(fig, "norm_u.png")
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    if len(ev) > 1:
-        ax.plot(ev[1:], np.diff(ev), "o", ms=3)
-    ax.set(xlabel="event time [s]", ylabel="dwell time [s]", title="Inter-event times")
-    save(fig, "dwell.png")
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.step(ev, np.arange(1, len(ev) + 1), where="post")
-    ax.set(xlabel="t [s]", ylabel="updates", title="Cumulative input updates")
-    save(fig, "updates.png")
+    with plt.rc_context({"font.size": 11, "legend.fontsize": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        if tr.get("V") is not None:
+            fig, ax = plt.subplots(figsize=(8, 4))
+            ax.semilogy(tr["t"], tr["barrier"], "k--", label=r"barrier $e^{-b^* t}V(0)$")
+            ax.semilogy(tr["t"], tr["V"], label=r"$V(t)$ (recomputed from the bag)")
+            events(ax)
+            ax.set(xlabel="t [s] (simulation time)", ylabel="V (log scale)",
+                   title=f"Lyapunov function below the performance barrier {run}".rstrip())
+            ax.legend(loc="best")
+            save(fig, "v_barrier.png")
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.semilogy(tr["t"], np.maximum(tr["norm_u"], 1e-300), label=r"$\Vert u[t]\Vert$")
+        events(ax)
+        ax.set(xlabel="t [s] (simulation time)", ylabel=r"$\Vert u[t]\Vert_{L^2}$ (log scale)",
+               title=f"L2 norm of the profile {run}".rstrip())
+        ax.legend(loc="best")
+        save(fig, "norm_u.png")
+        fig, ax = plt.subplots(figsize=(8, 4))
+        if len(ev) > 1:
+            ax.plot(ev[1:], np.diff(ev), "o", ms=4, label=r"$t_{j+1} - t_j$ at $t_{j+1}$")
+            ax.legend(loc="best")
+        ax.set(xlabel="event time [s]", ylabel="dwell time [s]", title=f"Inter-event times {run}".rstrip())
+        save(fig, "dwell.png")
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.step(ev, np.arange(1, len(ev) + 1), where="post", label="updates (t = 0 included)")
+        ax.set(xlabel="t [s] (simulation time)", ylabel="updates", title=f"Cumulative input updates {run}".rstrip())
+        ax.legend(loc="lower right")
+        save(fig, "updates.png")
+        tel = result.get("telemetry")
+        if tel and tel["lyapunov"]["t"]:
+            save(_telemetry_figure(plt, tel, ev, result.get("event_inputs", []), run, events), "telemetry.png")
     return written
+
+
+def _telemetry_figure(plt: Any, tel: TelemetryAnalysis, ev: list[float], inputs: list[float], run: str,
+                      events: Any) -> Any:
+    """2 x 2: V vs barrier (log), W and the trigger's m (log), U(t) with the events, update count."""
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    ly, trg, inp = tel["lyapunov"], tel["trigger"], tel["input"]
+    rate = tel["rate_hz"].get("lyapunov")
+    a = ax[0, 0]
+    a.semilogy(ly["t"], ly["barrier"], "k--", label=r"barrier $e^{-b^* t}V_0$")
+    a.semilogy(ly["t"], ly["V"], ".-", ms=3, label="V (monitor)")
+    events(a)
+    a.set(title="(a) V and the performance barrier", ylabel="V (log scale)")
+    a.legend(loc="best")
+    a = ax[0, 1]
+    W = np.asarray(ly["W"])
+    a.semilogy(ly["t"], np.where(W > 0, W, np.nan), ".-", ms=3, label="W (monitor; W(0) = 0 not drawn)")
+    if trg["t"]:
+        a.semilogy(trg["t"], trg["m"], "s", ms=4, label="m (trigger's status)")
+    events(a, label=False)
+    a.set(title="(b) residual W and dynamic variable m", ylabel="log scale")
+    a.legend(loc="best")
+    a = ax[1, 0]
+    if inp["t"]:
+        a.step(inp["t"], inp["U"], where="post", label="U(t) held (telemetry)")
+    if ev and inputs:
+        a.plot(ev, inputs, "o", ms=5, mfc="none", label=r"$U_j$ at $t_j$ (boundary input)")
+    events(a)
+    a.set(title="(c) boundary input U(t) and the event instants", xlabel="t [s] (simulation time)", ylabel="U")
+    a.legend(loc="best")
+    a = ax[1, 1]
+    if inp["t"]:
+        a.step(inp["t"], inp["updates"], where="post", label="updates (telemetry)")
+    a.yaxis.get_major_locator().set_params(integer=True)
+    a.set(title="(d) update count", xlabel="t [s] (simulation time)", ylabel="updates")
+    a.legend(loc="lower right")
+    fig.suptitle(f"pbetc telemetry from the bag {run}" + (f", {rate:.3g} Hz (simulation time)" if rate else ""))
+    return fig
