@@ -155,7 +155,9 @@ DIAGNOSTICS = Topic(
 
 # -- telemetry: plottable series the monitor publishes at ``telemetry.rate`` Hz of simulation time
 # (msg_schemas/README.md, "Telemetry"). Relative names, so a node's namespace applies to them.
-TELEMETRY_QOS = Qos("reliable", "keep_last", 100, "volatile")
+# TRANSIENT_LOCAL with a deep history: a recorder or viewer whose subscription matches after the first
+# messages (discovery is slower than the loop's start) still gets them.
+TELEMETRY_QOS = Qos("reliable", "keep_last", 1000, "transient_local")
 TELEMETRY_LYAPUNOV = Topic("pbetc/telemetry/lyapunov", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
 """x = V(t), y = e^{-b* t} V0 (the barrier), z = W(t), recomputed by the monitor (abx), (hhf), (aacbnmh)."""
 TELEMETRY_TRIGGER = Topic("pbetc/telemetry/trigger", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)

@@ -150,9 +150,12 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     ``after_start(graph)`` runs once the plant's clock has started (fault studies use it). Only the
     plant's death aborts the run; a trigger, monitor or recorder that dies is left out of the waits
     and reported as crashed by :func:`summarize`.
-    ``viz``: parameters of a viz node (Foxglove server, :mod:`pbetc_ros.viz`), started before the monitor
-    (so stopped after it) and awaited until it listens (``on_viz_ready(its status values)``); the plant
-    does not wait for it. A viz node that cannot listen raises ParameterError with its message.
+    ``viz``: parameters of a viz node (Foxglove server, :mod:`pbetc_ros.viz`), started first (so stopped
+    last) and awaited until it listens (``on_viz_ready(its status values)``) before any other node starts;
+    the plant does not wait for it. (Started between the recorder and the monitor, it delayed the trigger
+    by the ~2 s it takes to listen, and a recorder started that much earlier than the trigger missed the
+    t = 0 input in 4 of 6 runs: the start handshake does not cover trigger-recorder matching.) A viz node
+    that cannot listen raises ParameterError with its message.
     ``live(fraction, fields)``: called while waiting for the horizon with :func:`live_fields`.
     """
     params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
@@ -167,14 +170,14 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     wall_s = None
     try:
         peers = ["trigger", "monitor"]
+        if viz is not None:
+            _start_viz(graph, watcher, viz, on_viz_ready)  # first: see the docstring
         recorder = None
         if record:
             recorder = graph.start("recorder", **{"record.output": str(Path(out) / "bag"),
                                                   "record.compression": compression,
                                                   "record.profile_every": int(profile_every)})
             peers.append("recorder")
-        if viz is not None:
-            _start_viz(graph, watcher, viz, on_viz_ready)
         monitor = graph.start("monitor")
         trigger = graph.start("trigger")
         plant = graph.start("plant", **{"loop.wait_for": peers})

@@ -140,8 +140,7 @@ class VizNode(PbetcNode):
         self.host, self.port = host, int(self.server.port)
         self.forwarded: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
-        self.time_ns = 0
-        self._last_time_sent = 0.0
+        self.time_ns = self._time_sent = 0
         self._last_profile = -math.inf
         self._statuses: dict[str, dict[str, Any]] = {}
         self._last_summary = -math.inf
@@ -153,6 +152,7 @@ class VizNode(PbetcNode):
         if "summary" in self.channel_names:
             self.summary_channel = Channel(self._resolve(SUMMARY_TOPIC), schema=SUMMARY_SCHEMA,
                                            context=self.fox_context)
+        self.create_timer(0.05, self.broadcast_time)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{self.host}:{self.port} serving "
                                f"{', '.join(self.fox) or 'nothing'}; open {self.server.app_url()}")
 
@@ -191,12 +191,13 @@ class VizNode(PbetcNode):
         self.forwarded[name] += 1
         if name == self._resolve(ms.DIAGNOSTICS.name) and self.summary_channel is not None:
             self.on_status(data)
-        if stamp > self.time_ns:
-            self.time_ns = stamp
-            now = time.monotonic()
-            if now - self._last_time_sent >= 0.05:
-                self._last_time_sent = now
-                self.server.broadcast_time(stamp)
+        self.time_ns = max(self.time_ns, stamp)
+
+    def broadcast_time(self) -> None:
+        """The server time (simulation time of the latest message), at most 20 times per wall second."""
+        if self.time_ns > self._time_sent:
+            self._time_sent = self.time_ns
+            self.server.broadcast_time(self.time_ns)
 
     def on_status(self, data: bytes) -> None:
         """A /diagnostics message: the demo's summary figures, at most twice per wall second."""

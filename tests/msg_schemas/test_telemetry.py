@@ -10,7 +10,7 @@ def test_telemetry_topics_are_relative_and_the_old_ones_absolute():
     assert all(t.relative and t.name.startswith("pbetc/telemetry/") for t in ms.TELEMETRY_TOPICS)
     assert not any(t.relative for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS))
     assert set(ms.TELEMETRY_TOPICS) <= set(ms.ALL_TOPICS)
-    assert {t.qos for t in ms.TELEMETRY_TOPICS} == {ms.Qos("reliable", "keep_last", 100, "volatile")}
+    assert {t.qos for t in ms.TELEMETRY_TOPICS} == {ms.Qos("reliable", "keep_last", 1000, "transient_local")}
 
 
 def test_resolved_and_matches():
