@@ -96,15 +96,17 @@ class Progress:
         if not self.enabled:
             return
         bar = self._bar
-        if bar is None:
-            bar = self._bar = tqdm(total=1.0, desc=label, file=self.stream, leave=False, dynamic_ncols=True,
-                                   mininterval=0.2,
-                                   bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
+        fraction = min(max(fraction, 0.0), 1.0)
+        if bar is None:  # the first display already shows the fields
+            self._bar = tqdm(total=1.0, initial=fraction, desc=label, postfix=fields or None, file=self.stream,
+                             leave=False, dynamic_ncols=True, mininterval=0.2,
+                             bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
+            return
         if bar.desc != label:
             bar.set_description_str(label, refresh=False)
         if fields:
             bar.set_postfix(fields, refresh=False)
-        bar.update(min(max(fraction, 0.0), 1.0) - bar.n)
+        bar.update(fraction - bar.n)
 
     def done(self) -> None:
         if self._bar is not None:

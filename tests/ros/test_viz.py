@@ -272,3 +272,78 @@ def test_relative_telemetry_names_resolve_in_the_recorders_namespace(tmp_path, d
     tel = result["telemetry"]
     assert tel["topics"]["lyapunov"] == name and tel["counts"]["lyapunov"] == 41
     assert tel["rate_hz"]["lyapunov"] == pytest.approx(20.0) and tel["lyapunov"]["V"][-1] == pytest.approx(1.6)
+
+
+LAYOUT = __import__("pathlib").Path(__file__).resolve().parents[2] / "docs" / "foxglove" / "pbetc_layout.json"
+_NUMERIC = {"float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "bool",
+            "byte"}
+
+
+def _layout_paths():
+    """(panel id, role, message path) of every topic reference in the shipped layout."""
+    doc = json.loads(LAYOUT.read_text())
+    for pid, cfg in doc["configById"].items():
+        if pid.startswith("Plot!"):
+            yield pid, "x", cfg["xAxisPath"]["value"]
+            for p in cfg["paths"]:
+                yield pid, "y", p["value"]
+        elif "topicPath" in cfg:
+            yield pid, "topic", cfg["topicPath"]
+        elif "topicToRender" in cfg:
+            yield pid, "topic", cfg["topicToRender"]
+
+
+def _resolve(path, topics):
+    """The leaf kind of a Foxglove message path (``/topic.field[:].sub.@modifier``) in ``topics`` =
+    {name: (type name, ros2msg schema text)}; raises AssertionError naming what does not resolve."""
+    from rosbags.typesys import get_types_from_msg
+
+    topic = max((t for t in topics if path == t or path.startswith(t + ".")), key=len, default=None)
+    assert topic is not None, f"{path}: no such topic"
+    type_name, text = topics[topic]
+    types = get_types_from_msg(text, type_name)
+    kind = ("msg", type_name)
+    for part in [p for p in path[len(topic):].split(".") if p and not p.startswith("@")]:
+        name, sliced = part.removesuffix("[:]"), part.endswith("[:]")
+        assert kind[0] == "msg", f"{path}: {part} inside a {kind}"
+        fields = dict(types[kind[1]][1])
+        assert name in fields, f"{path}: {kind[1]} has no field {name!r}"
+        node, detail = fields[name]
+        if sliced:
+            assert node.name == "SEQUENCE", f"{path}: {name} is not a sequence"
+            node, detail = detail[0]
+        kind = ("msg", detail) if node.name == "NAME" else ("base", detail[0])
+    return kind
+
+
+def test_the_shipped_layout_resolves_on_the_live_view_and_on_the_bag(runs):
+    """Every path of docs/foxglove/pbetc_layout.json names a channel the viz node advertised and a topic of the
+    demo's bag with the same type, and ends on a number or a time; time-series panels take x from their own
+    topic's header.stamp (Plot pairs x and y by index). The summary panel is live only (not a ROS topic)."""
+    from pbetc_ros.bag import bag_info
+
+    _, viewed, client, _ = runs
+    live = {c["topic"]: (c["schemaName"], c["schema"]) for c in client.channels.values() if c["encoding"] == "cdr"}
+    info = bag_info(viewed["bag"])
+    known = {t.resolved(): t for t in ms.ALL_TOPICS}
+    recorded = {name: (t["type"], known[name].schema_text()) for name, t in info["topics"].items() if name in known}
+    refs = list(_layout_paths())
+    assert {pid.split("!")[0] for pid, _, _ in refs} >= {"Plot", "DiagnosticSummary", "RawMessages"}
+    for pid, role, path in refs:
+        if path == "/pbetc/viz/summary":
+            assert path in {c["topic"] for c in client.channels.values()}
+            continue
+        for where, topics in (("live view", live), ("bag", recorded)):
+            kind = _resolve(path, topics)
+            if role != "topic":
+                assert kind[0] == "base" and kind[1] in _NUMERIC or kind == ("msg", "builtin_interfaces/msg/Time"), \
+                    f"{pid} {path} in the {where}: ends on {kind}"
+    doc = json.loads(LAYOUT.read_text())
+    for pid, cfg in doc["configById"].items():
+        if pid.startswith("Plot!") and cfg["xAxisVal"] == "custom":
+            x = cfg["xAxisPath"]["value"]
+            assert x.endswith(".header.stamp"), pid
+            assert all(p["value"].startswith(x.removesuffix("header.stamp")) for p in cfg["paths"]), pid
+    panels = {cfg.get("foxglovePanelTitle", "") for cfg in doc["configById"].values()}
+    for wanted in ("profile", "barrier", "W and m", "U(t)", "event instants", "update count"):
+        assert any(wanted in title for title in panels), wanted

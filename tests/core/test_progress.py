@@ -1,0 +1,42 @@
+"""The live status line (pbetc_core.output.Progress, tqdm): on a terminal only, never with --quiet."""
+import io
+import os
+import re
+import subprocess
+import sys
+
+from pbetc_core.output import Progress
+from tests.terminal import run_on_terminal
+
+TABLE = [sys.executable, "-m", "pbetc_core.cli", "table", "--horizon", "100"]
+
+
+def test_table_shows_its_cell_on_a_terminal():
+    code, screen = run_on_terminal(TABLE, timeout=300, env=dict(os.environ))
+    assert code == 0, screen
+    cells = set(re.findall(r"cell (\d+)/21: (?:CETC|PETC|STC) c=[0-9.e+-]+", screen))
+    assert "1" in cells and len(cells) >= 3, screen[-2000:]
+    assert "%|" in screen and "\r" in screen  # a refreshing bar
+    assert "Table 1: average dwell times" in screen
+
+
+def test_no_line_when_piped_or_quiet():
+    piped = subprocess.run(TABLE, capture_output=True, text=True, timeout=300)
+    assert piped.returncode == 0 and "cell " not in piped.stdout + piped.stderr and "\r" not in piped.stderr
+    code, screen = run_on_terminal(TABLE + ["--quiet"], timeout=300, env=dict(os.environ))
+    assert code == 0 and "cell " not in screen and "Table 1: average dwell times" in screen
+
+
+def test_progress_call_signature_and_fields():
+    out = io.StringIO()
+    p = Progress(out, enabled=True)
+    p("run", 0.25, updates=3, lost=0)
+    p("run", 0.5)
+    p.done()
+    text = out.getvalue()
+    assert "run" in text and "updates=3" in text and "lost=0" in text
+    quiet = io.StringIO()
+    q = Progress(quiet)  # a StringIO is no terminal: off
+    q("run", 0.5, updates=1)
+    q.done()
+    assert not q.enabled and quiet.getvalue() == ""
