@@ -89,7 +89,7 @@ class MonitorSummary(TypedDict):
     max_input_difference: float
     profile_publishers: int
     telemetry_rate_hz: float  # of the pbetc/telemetry/* series, Hz of simulation time (0: off)
-    telemetry_sent: dict[str, int]
+    telemetry_sent: dict[str, int]  # by fully qualified topic name
     event_times: list[float]
 
 

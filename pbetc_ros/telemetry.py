@@ -55,20 +55,21 @@ class _Schedule:
 
 
 class TelemetryPublisher:
-    """Publishes the telemetry topics of a node (the monitor); ``sent`` counts messages per topic."""
+    """Publishes the telemetry topics of a node (the monitor); ``sent`` counts messages per fully qualified name."""
 
     def __init__(self, node: Node, rate: float, x: np.ndarray) -> None:
         self.rate = rate
         self.x = np.asarray(x, dtype=float)
         self.pubs = {t.name: node.create_publisher(t.msg_class(), t.name, t.qos_profile()) for t in ms.TELEMETRY_TOPICS}
-        self.sent = {t.name: 0 for t in ms.TELEMETRY_TOPICS}
+        self.names = {t.name: node.resolve_topic_name(t.name) for t in ms.TELEMETRY_TOPICS}
+        self.sent = {self.names[t.name]: 0 for t in ms.TELEMETRY_TOPICS}
         self._samples, self._profiles = _Schedule(rate), _Schedule(rate)
         self._trigger_t = -math.inf
         self._curve: Any = None
 
     def _publish(self, topic: ms.Topic, msg: Any) -> None:
         self.pubs[topic.name].publish(msg)
-        self.sent[topic.name] += 1
+        self.sent[self.names[topic.name]] += 1
 
     def on_profile(self, t: float, u: np.ndarray) -> None:
         """A received profile sample: the curve, when due."""

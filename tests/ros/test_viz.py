@@ -114,7 +114,7 @@ def test_telemetry_is_in_the_bag_with_the_documented_types_and_rate(runs):
     n = int(round(HORIZON * RATE)) + 1
     for name in ("/pbetc/telemetry/lyapunov", "/pbetc/telemetry/input", "/pbetc/telemetry/profile"):
         stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got[name]]
-        assert len(stamps) == n == viewed["monitor"]["telemetry_sent"][TELEMETRY[name].name], name
+        assert len(stamps) == n == viewed["monitor"]["telemetry_sent"][name], name
         assert (len(stamps) - 1) / (stamps[-1] - stamps[0]) == pytest.approx(RATE, rel=0.01), name
     assert all(m.header.frame_id == ms.TELEMETRY_FRAME for m in got["/pbetc/telemetry/lyapunov"])
     assert got["/pbetc/telemetry/lyapunov"][-1].vector.x == pytest.approx(viewed["monitor"]["V"], rel=1e-9)
