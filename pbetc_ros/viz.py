@@ -41,6 +41,7 @@ import msg_schemas as ms
 from pbetc_core.validation import ParameterError
 
 from .common import declare, run_node
+from .demo import summarize  # imported here, not at the first status: no import burst while the loop runs
 from .node import PbetcNode
 from .summaries import VizSummary
 
@@ -217,8 +218,6 @@ class VizNode(PbetcNode):
 
     def summary_figures(self) -> dict[str, Any] | None:
         """What ``pbetc demo`` prints, from the latest statuses (:func:`pbetc_ros.demo.summarize`)."""
-        from .demo import summarize
-
         plant = self._statuses.get("plant", {})
         trigger, monitor = self._statuses.get("trigger"), self._statuses.get("monitor")
         try:

@@ -18,6 +18,7 @@ from pbetc_ros.bag import BagError, BagWriter, bag_info, decode, load_metadata, 
 
 HORIZON = 3.0
 NS = 1_000_000_000
+BASE_TOPICS = (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS)  # a bag of the loop itself, no telemetry
 
 
 def closed_loop(horizon: float = HORIZON):
@@ -50,7 +51,7 @@ def write_bag(folder: Path, loop, compression: str = "zstd", chunk_size: int = 1
     from rosgraph_msgs.msg import Clock
 
     custom = {"pbetc/config": cfg.to_yaml(), "profile_every": "1", "strategy": "p-cetc"}
-    w = BagWriter(folder, ms.ALL_TOPICS, compression=compression, chunk_size=chunk_size, custom_data=custom)
+    w = BagWriter(folder, BASE_TOPICS, compression=compression, chunk_size=chunk_size, custom_data=custom)
     event_at = {round(t * NS): (j, U) for j, (t, U) in enumerate(events)}
     for n, (t, u) in enumerate(profiles):
         t_ns = round(t * NS)
