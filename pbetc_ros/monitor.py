@@ -34,6 +34,7 @@ from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
 from .common import profile_publishers, require_positive, run_node
 from .node import PbetcNode, ProfileStream
 from .summaries import ActuationRecord, MonitorSummary
+from .telemetry import TelemetryPublisher, telemetry_rate
 
 
 def _ns(t: float) -> int:
@@ -96,6 +97,10 @@ class MonitorNode(PbetcNode):
                                  ms.APPLIED_INPUT.qos_profile())
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
+        # plottable telemetry (pbetc_ros/telemetry.py)
+        rate = telemetry_rate(self.param("telemetry.rate", 20.0, "Hz of simulation time of the pbetc/telemetry/* "
+                                         "topics (0: off; at most half the sensor rate)"), self.period)
+        self.telemetry = TelemetryPublisher(self, rate, self.design.plant.grid.x)
 
     # -- intake ---------------------------------------------------------------------------
     def on_profile(self, msg: Any) -> None:
@@ -114,6 +119,7 @@ class MonitorNode(PbetcNode):
         t, u = got
         self.cpu.mark()
         self.buffer.append(self.functionals(t, u))
+        self.telemetry.on_profile(t, u)
         self.drain()
 
     def _decode(self, msg: Any) -> ms.BoundaryInput | None:
@@ -162,6 +168,7 @@ class MonitorNode(PbetcNode):
                 self.trigger_reported[_ns(float(v["t"]))] = (float(v["V"]), float(v["W"]))
                 if not self.seeded and self.processed == 0 and "m" in v and "barrier" in v:
                     self._seed_candidate = (float(v["t"]), float(v["m"]), float(v["barrier"]))
+            self.telemetry.on_trigger_status(v)
         self.drain()
 
     # -- processing -----------------------------------------------------------------------
@@ -229,6 +236,10 @@ class MonitorNode(PbetcNode):
             self.held_U = applied
         self.processed += 1
         self._judge(s)
+        if self.telemetry.sample_due(t):
+            decided = [t_j for t_j in self.decisions.values() if t_j <= t]
+            self.telemetry.publish_sample(t, self.V, float(self.state.barrier(t)), self.W, self.held_U, len(decided),
+                                     max(decided, default=t))
         reported = self.trigger_reported.pop(key, None)
         if len(self.trigger_reported) > 256:  # statuses for samples that never arrived
             self.trigger_reported = {k: v for k, v in self.trigger_reported.items() if k > key}
@@ -316,6 +327,7 @@ class MonitorNode(PbetcNode):
             "crosscheck_compared": self.compared, "crosscheck_max_rel_V": self.max_rel_V,
             "crosscheck_max_rel_W": self.max_rel_W, "profile_publishers": profile_publishers(self),
             "event_times": times, "actuation": records,
+            "telemetry_rate_hz": self.telemetry.rate, "telemetry_sent": dict(self.telemetry.sent),
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:
