@@ -308,23 +308,39 @@ class PerformanceTracker:
         st.apply_input(U, s)
         self.samples += 1
 
-    def observe_all(self, s: Samples, update: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Many samples at once; ``update[i]``: an input update at sample i. Returns V, W, m arrays.
+    def observe_all(self, s: Samples, update: np.ndarray | None = None,
+                    applied: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Many samples at once. Returns V, W, m arrays.
 
-        Same arithmetic as :meth:`observe` sample by sample (blocks end at updates);
-        the robust variant, whose branch can flip inside a block, goes sample by sample.
+        ``update[i]``: an ideal update at sample i (as :meth:`observe`); ``applied[i]`` (NaN: none): the input
+        the plant applied from sample i on, a networked loop (the first sample then starts the barrier with
+        ``applied[0]``, or 0 if NaN, held). Same arithmetic as :meth:`observe` sample by sample (blocks end
+        at updates and applications); the robust variant, whose branch can flip inside a block, goes sample
+        by sample.
         """
         n = len(s)
+        upd = np.zeros(n, bool) if update is None else np.asarray(update, bool)
+        app = np.full(n, np.nan) if applied is None else np.asarray(applied, float)
+        networked = applied is not None
         V, W, m = np.empty(n), np.empty(n), np.empty(n)
+
+        def at(i: int) -> float | None:
+            return float(app[i]) if np.isfinite(app[i]) else None
+
         if self.state.robust:
             for i in range(n):
-                V[i], W[i], m[i] = self.observe(s[i], bool(update[i]))
+                held = at(i)
+                if networked and self.samples == 0 and held is None:
+                    held = 0.0
+                V[i], W[i], m[i] = self.observe(s[i], bool(upd[i]), applied=held)
             return V, W, m
         start = 0
         if self.samples == 0 and n:
-            V[0], W[0], m[0] = self.observe(s[0], True)
+            first = at(0)
+            V[0], W[0], m[0] = self.observe(s[0], not networked, applied=first if first is not None or not networked
+                                            else 0.0)
             start = 1
-        cuts = [i for i in np.flatnonzero(update) if i >= start] + [n - 1]
+        cuts = [int(i) for i in np.flatnonzero(upd | np.isfinite(app)) if i >= start] + [n - 1]
         st = self.state
         for end in cuts:
             if end < start:
@@ -332,10 +348,13 @@ class PerformanceTracker:
             block = s[start:end + 1]
             _, mb, Wb, g = st.advance(block)
             last = len(block) - 1
-            st.commit(block, last, mb, Wb, g, update=bool(update[end]))
+            U = at(end)
+            st.commit(block, last, mb, Wb, g, update=bool(upd[end]) and U is None)
+            if U is not None:
+                st.apply_input(U, block[last])
             m[start:end + 1], W[start:end + 1] = mb, Wb
             V[start:end + 1] = st.lyapunov(block.nw2, mb)
-            if update[end]:
+            if upd[end] and U is None:
                 self.event_times.append(float(block.t[last]))
             self.samples += len(block)
             start = end + 1

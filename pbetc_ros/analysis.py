@@ -14,7 +14,7 @@ import numpy as np
 
 import msg_schemas as ms
 from pbetc_core.config import Config
-from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
+from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
 from pbetc_core.model import Grid
 from pbetc_core.simulate import dwell_statistics
 from pbetc_core.validation import ParameterError
@@ -52,6 +52,7 @@ class BagAnalysis(TypedDict, total=False):
     barrier_note: str | None
     max_V_over_barrier: float | None
     profile_gaps: int
+    epochs: int  # trigger epochs seen (a networked bag: V and W recomputed with the applied inputs)
     resends: int  # boundary-input messages that repeated an update already recorded
     traces: dict[str, Any]
     telemetry: TelemetryAnalysis
@@ -99,6 +100,8 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     inputs: list[tuple[int, float, int]] = []
     seen: set[tuple[int, int]] = set()  # (epoch, j): a resend is the same update again
     resends = 0
+    acks: dict[tuple[int, int], tuple[int, float]] = {}  # (epoch, j) -> (applied at, ns; U), from pbetc/applied_input
+    epoch_first: dict[int, int] = {}  # epoch -> its first decision's stamp (ns): where its barrier starts
     rejected: dict[str, int] = {}
     telemetry = _TelemetryCollector()
     for msg in read_messages(bag_path):
@@ -122,6 +125,10 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
                 else:
                     seen.add(inp.key)
                     inputs.append((t_ns, inp.U, inp.j))
+                    epoch_first[inp.epoch] = min(epoch_first.get(inp.epoch, t_ns), t_ns)
+            elif topic is ms.APPLIED_INPUT:
+                ack = ms.decode_boundary_input(obj)
+                acks[ack.key] = (t_ns, ack.U)
             else:
                 telemetry.add(msg.topic, obj)
         except ms.DecodeError as exc:
@@ -177,7 +184,11 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             tracker = PerformanceTracker(design, cfg.effective_c, strategy.robust)
             S = F(p_t, profiles)
             updates = {t for t, _, _ in inputs}
-            V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
+            if acks:  # a networked loop: the inputs act from when the plant applied them, barriers per epoch
+                V, W = _recompute_networked(tracker, S, p_ns, acks, epoch_first)
+                result["epochs"] = len(epoch_first)
+            else:
+                V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
             barrier = tracker.state.barrier(p_t)
             violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
             traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
@@ -254,6 +265,31 @@ class _TelemetryCollector:
                 "lyapunov": out["lyapunov"], "trigger": out["trigger"], "input": out["input"],
                 "profile": {"t": curve[0], "x": curve[1].tolist(), "u": curve[2].tolist()} if curve else {},
                 "offline_compared": self.compared, "max_rel_V_vs_offline": self.max_rel_V}
+
+
+def _recompute_networked(tracker: PerformanceTracker, S: Samples, p_ns: np.ndarray,
+                         acks: dict[tuple[int, int], tuple[int, float]],
+                         epoch_first: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """V and W as the monitor computes them: m integrated with the input the plant applied from each
+    acknowledged sample on (pbetc/applied_input), a new barrier at the first sample of each trigger epoch."""
+    applied = np.full(len(p_ns), np.nan)
+    where = {int(t): i for i, t in enumerate(p_ns)}
+    for key in sorted(acks):  # in order of (epoch, j): the newest application at a sample wins
+        i = where.get(acks[key][0])
+        if i is not None:
+            applied[i] = acks[key][1]
+    starts = sorted(i for e, t in epoch_first.items() if e > 0 and (i := where.get(t)) is not None)
+    bounds = [0, *[i for i in starts if i > 0], len(p_ns)]
+    V, W = np.empty(len(p_ns)), np.empty(len(p_ns))
+    held = 0.0
+    for a, b in zip(bounds, bounds[1:]):
+        tracker.restart()
+        seg = applied[a:b].copy()
+        if not np.isfinite(seg[0]):
+            seg[0] = held
+        V[a:b], W[a:b], _ = tracker.observe_all(S[a:b], applied=seg)
+        held = tracker.state.U
+    return V, W
 
 
 def print_analysis(result: BagAnalysis, bag: str) -> None:

@@ -82,12 +82,16 @@ class MonitorNode(PbetcNode):
         self.compared = 0
         self.barrier_violations = 0
         self.m_nonpositive = 0
+        self.state_barrier_violations = 0
         self.violations_by_epoch: dict[int, int] = {}
         self.worst_ratio, self.worst_ratio_t = 0.0, None
         self.V = self.W = float("nan")
         self.seeded = False
         self.rejected_inputs = 0
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
+        # one rate limit per condition, so one kind of warning never hides another
+        self.warn_m = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
+        self.warn_barrier = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
@@ -274,7 +278,11 @@ class MonitorNode(PbetcNode):
         st, t = self.state, float(s.t[0])
         if not st.m > 0:  # Lemma 1, R3: with an actuation delay the -rho d^2 term can drain m
             self.m_nonpositive += 1
-            self.warn(f"m = {st.m:.3g} <= 0 at t = {t:.4f} s: V is not a Lyapunov function there (R3 fails)")
+            self.warn_m(f"m = {st.m:.3g} <= 0 at t = {t:.4f} s: V is not a Lyapunov function there (R3 fails)")
+        # the state's part of V against the barrier: B/2 ||w||^2 <= V <= e^{-b* t} V0 when m > 0 (R4); with m <= 0
+        # V may sit below the barrier while the state does not, so this is the check that keeps its meaning
+        if st.above_barrier(t, float(st.barrier(t)) - 0.5 * st.p.B * float(s.nw2[0])):
+            self.state_barrier_violations += 1
         ratio = self.V / float(st.barrier(t))
         if ratio > self.worst_ratio and t > 0:
             self.worst_ratio, self.worst_ratio_t = ratio, t
@@ -282,7 +290,7 @@ class MonitorNode(PbetcNode):
             self.barrier_violations += 1
             if self.epoch is not None:
                 self.violations_by_epoch[self.epoch] = self.violations_by_epoch.get(self.epoch, 0) + 1
-            self.warn(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
+            self.warn_barrier(f"V = {self.V:.6g} exceeds the barrier {float(st.barrier(t)):.6g} at t = {t:.4f} s")
 
     # -- reporting ------------------------------------------------------------------------
     def actuation(self) -> list[ActuationRecord]:
@@ -320,7 +328,7 @@ class MonitorNode(PbetcNode):
             "actuation_delay_p50_s": q(50), "actuation_delay_p99_s": q(99), "actuation_delay_max_s": q(100),
             "open_loop_s": in_flight + outage, "trigger_outages": self.trigger_outages, "trigger_outage_s": outage,
             "barrier_violations": self.barrier_violations, "barrier_respected": self.barrier_violations == 0,
-            "m_nonpositive": self.m_nonpositive,
+            "m_nonpositive": self.m_nonpositive, "state_barrier_violations": self.state_barrier_violations,
             "barrier_violations_by_epoch": {str(k): v for k, v in self.violations_by_epoch.items()},
             "worst_V_over_barrier": self.worst_ratio if self.processed else None,
             "worst_V_over_barrier_t": self.worst_ratio_t, "seeded_from_trigger": self.seeded,

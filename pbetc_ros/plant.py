@@ -39,6 +39,14 @@ class PlantNode(PbetcNode):
             "exit once the horizon is reached (default: idle until stopped, so late inputs are still counted)"))
         self.peers = list(self.param("loop.wait_for", ["trigger"],
                                      "nodes that must see the profile before the clock starts"))
+        self.stall_threshold = float(self.param(
+            "loop.stall_threshold", 0.5, "wall seconds between clock ticks beyond which the plant counts as stalled "
+            "and pauses its simulation instead of catching up"))
+        self.stalls = 0
+        self.last_tick = 0.0
+        self.wait_for_input = bool(self.param(
+            "loop.wait_for_input", True, "hold the clock at t = 0 until a trigger's first input has arrived, so U_0 "
+            "acts from t = 0 as in the paper (false: start at once, holding U = 0)"))
         scenario = self.scenario()
         self.model = PlantModel(scenario.design.plant, scenario.dt)
         self.u = np.array(scenario.u0)
@@ -91,20 +99,34 @@ class PlantNode(PbetcNode):
         wait_until(executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
                    and self.peer_ready >= self.peer_names, timeout,
                    f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}")
+        self.publish_sample()  # t = 0: the sample the trigger computes U_0 from (etcla)
+        if self.wait_for_input and self.held.epoch == 0:
+            # the paper's loop has U_0 acting from t = 0: the clock waits for it (a plant that runs open loop
+            # until U_0 arrives starts with d = -U_0, which drains m through -rho d^2 (ggl))
+            wait_until(executor, lambda: self.held.epoch > 0, timeout, "the trigger's first input")
         self.get_logger().info(
-            f"peers {', '.join(self.peers)} matched; starting the clock: sensor period {self.period:g} s, "
-            f"real-time factor {self.loop['real_time_factor']:g}, horizon "
+            f"peers {', '.join(self.peers)} matched, holding U = {self.U:.6g}; starting the clock: sensor period "
+            f"{self.period:g} s, real-time factor {self.loop['real_time_factor']:g}, horizon "
             f"{self.loop['horizon'] or 'unbounded'} s")
-        self.wall0 = time.monotonic()
+        self.wall0 = self.last_tick = time.monotonic()
         self.clock_started_wall = time.time()
-        self.publish_sample()
         # publish every due sample each tick; ticks no faster than 1 kHz keep executor overhead bounded
         self.create_timer(max(self.period / self.loop["real_time_factor"], 0.001), self.tick)
 
     def tick(self) -> None:
         if self.done:
             return
-        due = int((time.monotonic() - self.wall0) * self.loop["real_time_factor"] / self.period + 1e-9)
+        now = time.monotonic()
+        if now - self.last_tick > self.stall_threshold and self.n >= 0:
+            # the process was stopped (SIGSTOP, a debugger) or starved: its simulated physics stood still too, so
+            # the clock goes on from where it stopped instead of racing through the backlog (which would turn
+            # a wall-clock network delay into a long simulated one, and the gap into a burst)
+            self.wall0 += now - self.last_tick
+            self.stalls += 1
+            self.get_logger().warning(f"the clock stalled for {now - self.last_tick:.2f} s wall: simulation paused, "
+                                      "not caught up")
+        self.last_tick = now
+        due = int((now - self.wall0) * self.loop["real_time_factor"] / self.period + 1e-9)
         for _ in range(min(due - self.n, 200)):
             if self.last_index is not None and self.n >= self.last_index:
                 self.done = True
@@ -185,7 +207,7 @@ class PlantNode(PbetcNode):
             "actuation_delay_p50_s": delay(50), "actuation_delay_p99_s": delay(99),
             "actuation_delay_max_s": delay(100), "finished": self.done, "sim_time": self.sim_time,
             "input_times": list(self.input_times), "inputs": list(self.input_log),
-            "clock_started_wall": self.clock_started_wall,
+            "clock_started_wall": self.clock_started_wall, "stalls": self.stalls,
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:

@@ -59,6 +59,7 @@ class PlantSummary(TypedDict):
     input_times: list[float]
     inputs: list[InputRecord]
     clock_started_wall: float | None
+    stalls: int  # times the clock stood still (the process was stopped) and the simulation paused with it
 
 
 class SendRecord(TypedDict):
@@ -157,6 +158,7 @@ class MonitorSummary(TypedDict):
     barrier_violations: int
     barrier_respected: bool
     m_nonpositive: int  # samples where m <= 0 (R3 of Theorem exv fails there)
+    state_barrier_violations: int  # samples where B/2 ||w||^2 > e^{-b* t} V0 (meaningful whatever m is)
     barrier_violations_by_epoch: dict[str, int]
     worst_V_over_barrier: float | None
     worst_V_over_barrier_t: float | None

@@ -6,9 +6,10 @@ import msg_schemas as ms
 from msg_schemas import DecodeError
 
 
-def test_telemetry_topics_are_relative_and_the_old_ones_absolute():
+def test_telemetry_topics_are_relative_like_the_loops_own():
     assert all(t.relative and t.name.startswith("pbetc/telemetry/") for t in ms.TELEMETRY_TOPICS)
-    assert not any(t.relative for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK, ms.DIAGNOSTICS))
+    assert all(t.relative for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.APPLIED_INPUT))
+    assert not any(t.relative for t in (ms.CLOCK, ms.DIAGNOSTICS))
     assert set(ms.TELEMETRY_TOPICS) <= set(ms.ALL_TOPICS)
     assert {t.qos for t in ms.TELEMETRY_TOPICS} == {ms.Qos("reliable", "keep_last", 1000, "transient_local")}
 
@@ -19,8 +20,8 @@ def test_resolved_and_matches():
     assert t.resolved("/line_a") == t.resolved("/line_a/") == "/line_a/pbetc/telemetry/lyapunov"
     assert t.matches("/pbetc/telemetry/lyapunov") and t.matches("/line_a/pbetc/telemetry/lyapunov")
     assert not t.matches("/pbetc/telemetry/lyapunov_x") and not t.matches("/pbetc/telemetry/input")
-    assert ms.PROFILE.resolved("/line_a") == "/pbetc/profile"  # absolute: unchanged
-    assert ms.PROFILE.matches("/pbetc/profile") and not ms.PROFILE.matches("/line_a/pbetc/profile")
+    assert ms.CLOCK.resolved("/line_a") == "/clock"  # absolute: unchanged
+    assert ms.CLOCK.matches("/clock") and not ms.CLOCK.matches("/line_a/clock")
 
 
 def test_resolution_is_what_rclpy_does():

@@ -110,8 +110,11 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
     monitor used to report barrier_respected = true without checking. Here the test plays plant and trigger:
     it publishes the profile, the decision and its acknowledgement, and the two statuses the monitor
     waits for."""
+    from pbetc_core import ProfileFunctionals, load_config
+
     x = np.linspace(0, 1, 201)
     u0 = 10 * x**2 * (x - 1) ** 2
+    U0 = ProfileFunctionals(load_config(PAPER_EXAMPLE_YAML).design()).control(u0)  # d = 0 at t = 0 (etcla)
     epoch, n = 1_765_000_000_000, 50
     graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2, "trigger.robust": True})
     monitor = graph.start("monitor")
@@ -126,8 +129,8 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
         _wait_status(watcher, "pbetc/monitor", lambda v: v.get("profile_publishers", 0) >= 1
                      and all(p.get_subscription_count() >= 1 for p in (prof, inp, ack, diag)), 30,
                      "the monitor matched on every topic", [monitor])
-        inp.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))
-        ack.publish(ms.encode_boundary_input(0.0, 0.5, 0, epoch))  # applied at once
+        inp.publish(ms.encode_boundary_input(0.0, U0, 0, epoch))
+        ack.publish(ms.encode_boundary_input(0.0, U0, 0, epoch))  # applied at once
         for i in range(n):
             prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above the barrier
         t_end = (n - 1) * 0.001

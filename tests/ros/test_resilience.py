@@ -114,7 +114,6 @@ def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id, shm_
         watcher = StatusWatcher(domain_id)
         try:
             wait_sim_time(watcher, 15.0, [monitor, trigger, plant])
-            last = values(watcher, "/", "trigger")["last_j"]
             kill(plant)
             plant2 = graph.start("plant", label="plant_restarted", **{"loop.wait_for": ["trigger", "monitor"]})
             watcher.wait(lambda: values(watcher, "/", "trigger").get("plant_restarts", 0) >= 1, 60,
@@ -122,10 +121,12 @@ def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id, shm_
             wait_sim_time(watcher, 5.0, [monitor, trigger, plant2])
         finally:
             watcher.close()
-    p2 = plant2.summary()
+    p2, t = plant2.summary(), trigger.summary()
     first = p2["inputs"][0]
-    assert first["j"] == last and first["outcome"] == "applied"  # the trigger's acting input, latched
-    assert first["received_wall"] - p2["clock_started_wall"] < 3.0
+    # the trigger's latest decision when the new plant matched, latched: not the next event's
+    before = [r for r in t["sends"] if r["sent_wall"] < first["received_wall"]]
+    assert (first["epoch"], first["j"]) == (before[-1]["epoch"], before[-1]["j"]) and first["outcome"] == "applied"
+    assert first["received_wall"] - p2["clock_started_wall"] < 3.0  # before its clock started, or just after
     assert first["applied_t"] == 0.0
 
 

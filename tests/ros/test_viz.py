@@ -23,7 +23,7 @@ from tests.ros.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 
 HORIZON, RTF, RATE = 6.0, 2.0, 20.0  # the horizon is on the telemetry grid: the last sample is a telemetry instant
 TELEMETRY = {t.resolved(): t for t in ms.TELEMETRY_TOPICS}
-SERVED = set(TELEMETRY) | {ms.BOUNDARY_INPUT.name, ms.DIAGNOSTICS.name, "/pbetc/viz/summary"}
+SERVED = set(TELEMETRY) | {ms.BOUNDARY_INPUT.resolved(), ms.DIAGNOSTICS.resolved(), "/pbetc/viz/summary"}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_the_client_speaks_the_published_protocol(runs):
     assert ready["host"] == "127.0.0.1" and ready["port"] > 0
     topics = {c["topic"] for c in client.channels.values()}
     assert topics == SERVED, topics
-    forwarded = {**TELEMETRY, ms.BOUNDARY_INPUT.name: ms.BOUNDARY_INPUT, ms.DIAGNOSTICS.name: ms.DIAGNOSTICS}
+    forwarded = {**TELEMETRY, **{t.resolved(): t for t in (ms.BOUNDARY_INPUT, ms.DIAGNOSTICS)}}
     for name, topic in forwarded.items():
         ch = client.channel(name)
         assert (ch["encoding"], ch["schemaEncoding"], ch["schemaName"]) == ("cdr", "ros2msg", topic.type_name)
@@ -82,7 +82,7 @@ def test_the_client_decodes_values_that_match_the_monitor(runs):
     inp = client.decoder("/pbetc/telemetry/input")(client.messages["/pbetc/telemetry/input"][-1][1])
     assert inp.vector.y == mon["updates"] == trig["updates"]
     assert inp.vector.x == pytest.approx(trig["inputs"][-1], rel=1e-12)
-    events = [client.decoder(ms.BOUNDARY_INPUT.name)(p) for _, p in client.messages[ms.BOUNDARY_INPUT.name]]
+    events = [client.decoder(ms.BOUNDARY_INPUT.resolved())(p) for _, p in client.messages[ms.BOUNDARY_INPUT.resolved()]]
     # the viz node is not in the start handshake: the t = 0 input can go out before the trigger has matched it
     assert events and [e.vector.x for e in events] == trig["inputs"][-len(events):]
     curves = client.messages["/pbetc/telemetry/profile"]
@@ -92,7 +92,8 @@ def test_the_client_decodes_values_that_match_the_monitor(runs):
     assert all(ts % int(1e9 / RATE) == 0 for ts, _ in curves), [ts for ts, _ in curves]  # on the 1/rate grid
     trigger_m = [client.decoder("/pbetc/telemetry/trigger")(p).vector.x for _, p in client.messages[
         "/pbetc/telemetry/trigger"]]
-    assert trigger_m and min(trigger_m) > 0
+    # the trigger's m as it reported it (an actuation delay can drain it below 0: pbetc_core.actuation)
+    assert trigger_m and all(np.isfinite(trigger_m))
     figures = [json.loads(p) for _, p in client.messages["/pbetc/viz/summary"]]
     assert figures and set(figures[-1]) <= set(SUMMARY_SCHEMA["properties"])
     assert figures[-1]["strategy"] == "p-cetc" and 1 <= figures[-1]["updates"] <= trig["updates"]
@@ -119,7 +120,7 @@ def test_telemetry_is_in_the_bag_with_the_documented_types_and_rate(runs):
     assert all(m.header.frame_id == ms.TELEMETRY_FRAME for m in got["/pbetc/telemetry/lyapunov"])
     assert got["/pbetc/telemetry/lyapunov"][-1].vector.x == pytest.approx(viewed["monitor"]["V"], rel=1e-9)
     assert [p.x for p in got["/pbetc/telemetry/profile"][0].points] == pytest.approx(np.linspace(0, 1, 201).tolist())
-    assert got["/pbetc/telemetry/trigger"] and all(m.vector.x > 0 for m in got["/pbetc/telemetry/trigger"])
+    assert got["/pbetc/telemetry/trigger"] and all(np.isfinite(m.vector.x) for m in got["/pbetc/telemetry/trigger"])
     result = analyze_bag(bag)  # pbetc analyze reports them, and they agree with the offline recomputation
     tel = result["telemetry"]
     assert tel["counts"]["lyapunov"] == n and tel["rate_hz"]["lyapunov"] == pytest.approx(RATE, rel=0.01)
@@ -241,8 +242,8 @@ def test_abrupt_disconnects_and_garbage_do_not_crash_the_viz(tmp_path, domain_id
 
 
 def test_relative_telemetry_names_resolve_in_the_recorders_namespace(tmp_path, domain_id):
-    """A recorder run with ``-r __ns:=/line_a`` records the telemetry as /line_a/pbetc/telemetry/*, the absolute
-    topics unchanged, and ``pbetc analyze`` finds the series under the namespaced names."""
+    """A recorder run with ``-r __ns:=/line_a`` records the telemetry as /line_a/pbetc/telemetry/* (and the loop's
+    own topics as /line_a/pbetc/*), and ``pbetc analyze`` finds the series under the namespaced names."""
     from pbetc_ros.launch import ros_environment
 
     env = ros_environment(domain_id, tmp_path / "ros_log")
@@ -258,7 +259,8 @@ def test_relative_telemetry_names_resolve_in_the_recorders_namespace(tmp_path, d
         watcher.wait(lambda: pub.get_subscription_count() >= 1, 60, "the recorder to subscribe to " + name)
         for i in range(41):
             pub.publish(ms.encode_vector(i * 0.05, 2.0 - 0.01 * i, 2.0, 0.01 * i))
-        watcher.wait(lambda: watcher.values("pbetc/recorder").get(f"received{name}", 0) >= 41, 30,
+        watcher.wait(lambda: watcher.values(ms.peer_status_name("/line_a", "recorder")).get(f"received{name}", 0)
+                     >= 41, 30,
                      "the recorder to receive every telemetry message")
     finally:
         watcher.close()
@@ -268,7 +270,7 @@ def test_relative_telemetry_names_resolve_in_the_recorders_namespace(tmp_path, d
     assert code == 0, (tmp_path / "recorder.log").read_text()
     result = analyze_bag(tmp_path / "bag")
     assert name in result["topics"] and result["topics"][name]["count"] == 41
-    assert ms.PROFILE.name in result["topics"] and "/line_a/pbetc/profile" not in result["topics"]
+    assert "/line_a/pbetc/profile" in result["topics"] and "/pbetc/profile" not in result["topics"]  # the loop's too
     tel = result["telemetry"]
     assert tel["topics"]["lyapunov"] == name and tel["counts"]["lyapunov"] == 41
     assert tel["rate_hz"]["lyapunov"] == pytest.approx(20.0) and tel["lyapunov"]["V"][-1] == pytest.approx(1.6)
