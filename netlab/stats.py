@@ -22,11 +22,16 @@ written at exit) is JSON::
                                     "dropped": {"loss": {...}, "burst": {...}, "outage": {...},
                                                 "queue": {...}, "tx_error": {...}},
                                     "in_flight": 0,
-                                    "delay_s": {"n": ..., "mean": ..., "p50": ..., "p99": ..., "max": ...}}},
+                                    "delay_s": {"n": ..., "mean": ..., "p50": ..., "p99": ..., "max": ...},
+                                    "rtps": {"classes": {"data:rt/pbetc/profile": {"submessages": ...,
+                                                         "bytes": ..., "dropped_bytes": ...}, ...},
+                                             "submessages": {"DATA (user)": ..., ...}}}},
      "hosts": {"plant": {"multicast": 0, "no_route": 0, "not_ipv4": 0, "malformed": 0}}}
 
 ``delay_s`` is the applied delay per delivered IP packet (write time minus read time, so it
-includes the switch's own latency), from a histogram with 1 % wide bins.
+includes the switch's own latency), from a histogram with 1 % wide bins. ``rtps`` splits the
+offered bytes of every datagram by what they carry (``netlab.rtps``: topic data, reliability
+traffic, discovery, headers); its bytes add up to ``offered.bytes``.
 """
 from __future__ import annotations
 

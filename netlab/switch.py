@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from netlab.impair import LinkImpairment, Verdict
+from netlab.rtps import ClassCounters, RtpsClassifier, rtps_pieces
 from netlab.spec import NetworkSpec
 from netlab.stats import UNROUTABLE, LinkCounters
 
@@ -101,22 +102,25 @@ def attach_tun(netns_path: str, ifname: str) -> int:
 
 
 class _Fragments:
-    """The verdict shared by the fragments of one datagram, until all its bytes have passed."""
+    """The verdict shared by the fragments of one datagram, until all its bytes have passed
+    (and the fragments themselves, for the RTPS classification of the whole datagram)."""
 
-    __slots__ = ("verdict", "expires", "seen", "total")
+    __slots__ = ("verdict", "expires", "seen", "total", "packets", "link")
 
-    def __init__(self, verdict: Verdict, expires: float) -> None:
-        self.verdict, self.expires = verdict, expires
+    def __init__(self, verdict: Verdict, expires: float, link: _Link) -> None:
+        self.verdict, self.expires, self.link = verdict, expires, link
         self.seen = 0
         self.total: int | None = None
+        self.packets: list[bytes] = []
 
 
 class _Link:
-    __slots__ = ("name", "impairment", "counters", "out_fd")
+    __slots__ = ("name", "impairment", "counters", "out_fd", "rtps")
 
     def __init__(self, name: str, impairment: LinkImpairment, out_fd: int) -> None:
         self.name, self.impairment, self.out_fd = name, impairment, out_fd
         self.counters = LinkCounters()
+        self.rtps = ClassCounters()
 
 
 class Switch:
@@ -145,6 +149,7 @@ class Switch:
         self._heap: list[tuple[float, int, int, bytes, float, _Link, bool, bool, bool]] = []
         self._seq = 0
         self._fragments: OrderedDict[tuple[int, bytes, bytes, int], _Fragments] = OrderedDict()
+        self.classifier = RtpsClassifier()
 
     # -- control ---------------------------------------------------------------------------
     def set_time_zero(self, wall: float | None = None, rtf: float | None = None) -> None:
@@ -164,7 +169,8 @@ class Switch:
     def stats(self) -> dict[str, Any]:
         """The stats document (see ``netlab.stats``)."""
         t = os.times()
-        links = {link.name: link.counters.to_dict() for row in self.links for link in row if link is not None}
+        links = {link.name: {**link.counters.to_dict(), "rtps": link.rtps.to_dict()}
+                 for row in self.links for link in row if link is not None}
         return {"lab_id": self.lab_id, "uptime_s": time.monotonic() - self.started,
                 "cpu_s": t.user + t.system, "time_zero": self.time_zero_wall, "rtf": self.rtf,
                 "links": links, "hosts": {h.name: dict(u) for h, u in zip(self.hosts, self.unroutable)}}
@@ -193,17 +199,20 @@ class Switch:
             state = self._fragments.get(key)
             first_of_datagram = state is None
             if state is None:
-                state = self._fragments[key] = _Fragments(link.impairment.decide(now), now + FRAGMENT_TTL)
+                state = self._fragments[key] = _Fragments(link.impairment.decide(now), now + FRAGMENT_TTL, link)
             verdict = state.verdict
             payload = size - (pkt[0] & 0x0F) * 4
             state.seen += payload
+            state.packets.append(pkt)
             if not flags_offset & 0x2000:  # the last fragment tells the datagram's length
                 state.total = (flags_offset & 0x1FFF) * 8 + payload
             if state.total is not None and state.seen >= state.total:
                 del self._fragments[key]  # complete: the IP id may be reused from now on
+                link.rtps.add(rtps_pieces(self.classifier, state.packets), verdict.cause is not None)
         else:
             verdict = link.impairment.decide(now)
             first_of_datagram = True
+            link.rtps.add(rtps_pieces(self.classifier, [pkt]), verdict.cause is not None)
         c = link.counters
         c.offered.add(size, first_of_datagram, udp, bool(frag))
         cause = verdict.cause
@@ -242,6 +251,9 @@ class Switch:
             if state.expires > now:
                 break
             del cache[key]
+            # never completed (a fragment was lost before the switch): its bytes stay accounted
+            state.link.rtps.add([("incomplete", None, sum(len(p) for p in state.packets))],
+                                state.verdict.cause is not None)
 
     def read_host(self, src: int) -> None:
         fd = self.fds[src]
