@@ -21,8 +21,11 @@ from pbetc_core.validation import ParameterError
 
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, bag_info, decode, read_messages
 
-__all__ = ["BagAnalysis", "TopicStats", "analyze_bag", "plot_analysis", "print_analysis"]
+__all__ = ["BagAnalysis", "TopicStats", "analyze_bag", "plot_analysis", "print_analysis", "NETWORK_KEY"]
 _TRACE_POINTS = 5000
+NETWORK_KEY = "pbetc/network"
+"""custom_data key of a bag recorded in the network lab: the impairment spec, seed, hosts and real-time
+factor as JSON (``pbetc_ros.lab.LabLoop.recorder_params``)."""
 
 
 class TopicStats(TypedDict):
@@ -50,6 +53,8 @@ class BagAnalysis(TypedDict, total=False):
     barrier_respected: bool | None
     barrier_note: str | None
     max_V_over_barrier: float | None
+    max_V_over_barrier_t: float | None  # simulation time of the worst ratio
+    network: dict[str, Any] | None  # the lab's spec and seed (custom_data NETWORK_KEY), None off the lab
     profile_gaps: int
     traces: dict[str, Any]
 
@@ -123,6 +128,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
         "sensor_period_s": period, "horizon_s": horizon, "reduction_factor": reduction,
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
         "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,
+        "network": _network(custom),
     }
     idx = _decimate(len(p_t))
     traces: dict[str, Any] = {"t": p_t[idx].tolist(), "norm_u": norm_u[idx].tolist(),
@@ -151,7 +157,10 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
             traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
             result["barrier_respected"] = not violated
-            result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
+            ratio = V[1:] / barrier[1:]
+            worst = int(np.argmax(ratio)) + 1 if len(V) > 1 else None
+            result["max_V_over_barrier"] = float(V[worst] / barrier[worst]) if worst is not None else None
+            result["max_V_over_barrier_t"] = float(p_t[worst]) if worst is not None else None
             unmatched = len(updates - set(p_ns.tolist()))
             if strategy.robust:
                 reason = "robust variant: W < 0 is allowed, barrier_respected is informational"
@@ -162,6 +171,19 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     result["barrier_note"] = reason
     result["traces"] = traces
     return result
+
+
+def _network(custom: dict[str, str]) -> dict[str, Any] | None:
+    import json
+
+    text = custom.get(NETWORK_KEY)
+    if not text:
+        return None
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {"unreadable": text}
+    return doc if isinstance(doc, dict) else {"unreadable": text}
 
 
 def print_analysis(result: BagAnalysis, bag: str) -> None:
@@ -183,6 +205,13 @@ def print_analysis(result: BagAnalysis, bag: str) -> None:
     held = result.get("barrier_respected")
     print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
           + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+    if result.get("max_V_over_barrier") is not None:
+        print(f"  worst V/barrier {num('max_V_over_barrier', '.6f')} at t = {num('max_V_over_barrier_t', '.3f')} s")
+    net = result.get("network")
+    if net is not None:
+        links = "; ".join(net.get("links") or []) or "all ideal"
+        print(f"  recorded in the network lab: seed {net.get('seed')}, links {links}, real-time factor "
+              f"{net.get('real_time_factor')}, hosts {net.get('hosts')}")
 
 
 def plot_analysis(result: BagAnalysis, out_dir: Path | str) -> list[Path]:

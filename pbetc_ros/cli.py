@@ -32,12 +32,28 @@ def _ros_module(name: str) -> ModuleType:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from netlab.errors import NetlabError, SpecError
+
     demo = _ros_module("demo")
     try:
         return int(demo.demo(args))
-    except (RuntimeError, TimeoutError) as exc:
+    except SpecError as exc:
+        raise ParameterError(str(exc)) from None
+    except (RuntimeError, TimeoutError, NetlabError) as exc:  # NetlabError: e.g. LabUnavailable, one line
         print(f"pbetc: error: {exc}", file=sys.stderr)
         return 1
+
+
+def add_network_arguments(p: argparse.ArgumentParser) -> None:
+    """``--hosts``, ``--link SPEC`` (repeatable), ``--seed N``: the demo on emulated hosts of the network lab."""
+    from netlab.spec import add_arguments
+
+    g = p.add_argument_group("network lab (needs root)")
+    g.add_argument("--hosts", action="store_true",
+                   help="run plant, trigger and monitor+recorder on separate emulated hosts (network namespaces) "
+                        "joined by an impairing switch; default real-time factor 1; network.* in --config too")
+    add_arguments(g)  # type: ignore[arg-type]
+    p.set_defaults(seed=None)  # None: the config's network.seed, else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -88,8 +104,8 @@ def register(sub: SubParsers) -> None:
     p = sub.add_parser("demo", help="plant, trigger and monitor as ROS 2 processes over DDS (the main job)")
     add_config_arguments(p, allow_violations=False)
     p.add_argument("--horizon", type=float, default=60.0, metavar="T", help="simulated seconds (default 60)")
-    p.add_argument("--real-time-factor", type=float, default=2.0, metavar="R",
-                   help="simulated seconds per wall second (default 2)")
+    p.add_argument("--real-time-factor", type=float, default=None, metavar="R",
+                   help="simulated seconds per wall second (default 2; 1 with --hosts)")
     p.add_argument("--sensor-period", type=float, metavar="S", help="profile period (default dt; h for PETC)")
     p.add_argument("--compare-regular", action="store_true", help="also run the regular (c = 0) trigger")
     p.add_argument("--no-record", action="store_true", help="do not record the traffic to DIR/bag")
@@ -98,6 +114,7 @@ def register(sub: SubParsers) -> None:
                    help="record every N-th profile message (default 1: all)")
     p.add_argument("--out", metavar="DIR", help="folder for logs and summaries (default: a new temp folder)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON (undefined values are null)")
+    add_network_arguments(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("run", help="run one ROS node (like `ros2 run pbetc_ros NODE`)")

@@ -6,6 +6,10 @@ process itself is a small rclpy node that watches ``/diagnostics`` to know
 when the plant has finished and the trigger and monitor have caught up.
 A node that crashed (no summary, or a non-zero exit code) is reported as
 crashed with its exit code and the tail of its log, never as zeros.
+
+With ``--hosts`` the nodes run on emulated hosts of the network lab (``pbetc_ros.lab``), the
+watcher is a status relay inside the lab, and the summary adds what the network and the loop did
+over it (``network``, ``loop_network``).
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any, TypedDict
+from typing import IO, TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import rclpy
@@ -33,6 +37,9 @@ from . import PAPER_EXAMPLE_YAML
 from .analysis import analyze_bag
 from .launch import Graph, NodeProcess, private_domain_id
 from .summaries import NodeOutcome, status_key
+
+if TYPE_CHECKING:
+    from netlab import NetworkSpec
 
 __all__ = ["DemoSummary", "DEMO_KEYS", "StatusWatcher", "run_graph", "summarize", "print_summary", "demo"]
 
@@ -88,6 +95,8 @@ class DemoBagSummary(DemoSummary, total=False):
     regular_updates: int | None
     reduction_vs_regular: float | None
     out_dir: str
+    network: dict[str, Any]  # with --hosts: per link counters, delays, bytes/s by what they carry
+    loop_network: dict[str, Any]  # with --hosts: inputs, delivery delays, open-loop time, barrier
 
 
 DEMO_KEYS: tuple[str, ...] = tuple(sorted(DemoSummary.__required_keys__))
@@ -139,7 +148,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
               progress: Callable[[float], None] | None = None, extra: dict[str, Any] | None = None,
               record: bool = False, compression: str = "zstd", profile_every: int = 1,
-              after_start: Callable[[Graph], None] | None = None) -> dict[str, Any]:
+              after_start: Callable[[Graph], None] | None = None,
+              network: NetworkSpec | None = None) -> dict[str, Any]:
     """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
     ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
 
@@ -147,6 +157,10 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     ``after_start(graph)`` runs once the plant's clock has started (fault studies use it). Only the
     plant's death aborts the run; a trigger, monitor or recorder that dies is left out of the waits
     and reported as crashed by :func:`summarize`.
+
+    ``network``: run every node on its emulated host of a network lab with these impairments
+    (:class:`pbetc_ros.lab.LabLoop`; raises ``netlab.LabUnavailable`` before starting anything
+    where no lab can run); the result then has ``network`` (spec, hosts, switch counters).
     """
     params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
                               "loop.real_time_factor": float(real_time_factor)}
@@ -155,8 +169,15 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     if sensor_period:
         params["loop.sensor_period"] = float(sensor_period)
     params.update(extra or {})
-    graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params)
-    watcher = StatusWatcher(graph.domain_id)
+    loop = _start_lab(out, network, real_time_factor, record) if network is not None else None
+    try:
+        graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params,
+                      placement=loop)
+        watcher: Any = loop.watcher(graph.env) if loop is not None else StatusWatcher(graph.domain_id)
+    except BaseException:
+        if loop is not None:
+            loop.close()
+        raise
     wall_s = None
     try:
         peers = ["trigger", "monitor"]
@@ -164,7 +185,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         if record:
             recorder = graph.start("recorder", **{"record.output": str(Path(out) / "bag"),
                                                   "record.compression": compression,
-                                                  "record.profile_every": int(profile_every)})
+                                                  "record.profile_every": int(profile_every),
+                                                  **(loop.recorder_params() if loop is not None else {})})
             peers.append("recorder")
         monitor = graph.start("monitor")
         trigger = graph.start("trigger")
@@ -172,6 +194,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         nodes = (monitor, trigger, plant) + ((recorder,) if recorder else ())
         watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 0, 60.0,
                      "the plant to start (discovery of trigger and monitor)", nodes)
+        if loop is not None:
+            loop.clock_started()
         if after_start is not None:
             after_start(graph)
         t0 = time.monotonic()
@@ -184,6 +208,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             return bool(v.get("finished"))
 
         watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", (plant,))
+        if loop is not None:
+            loop.loop_finished()
         sent = int(watcher.values("pbetc/plant")["profile_messages_sent"])
 
         def caught_up() -> bool:
@@ -206,13 +232,26 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         try:
             codes = graph.stop()
         finally:
-            watcher.close()
+            try:
+                watcher.close()
+            finally:
+                if loop is not None:
+                    loop.close()
     outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
     result: dict[str, Any] = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id, "outcomes": outcomes,
                               **{name: o["summary"] for name, o in outcomes.items()}}
     if record:
         result["bag"] = str(Path(out) / "bag")
+    if loop is not None:
+        result["network"] = loop.result()
     return result
+
+
+def _start_lab(out: Path, network: NetworkSpec, real_time_factor: float, record: bool) -> Any:
+    """The network lab for one run (``pbetc_ros.lab``, imported only here: it needs pyroute2)."""
+    from .lab import LabLoop
+
+    return LabLoop(network, Path(out), real_time_factor).start()
 
 
 def message_sizes(nodes: int) -> dict[str, int]:
@@ -264,12 +303,22 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
             CLOCK: int(p["clock_messages_sent"]) * sizes["clock"] if sizes and p is not None else None},
         "exit_codes": dict(run.get("codes", {})), "crashed": _crashed(outcomes), "wall_s": run.get("wall_s"),
     }
+    bag = None
     if run.get("bag") and run.get("recorder") is not None:
-        _add_bag(out, run)
+        bag = _add_bag(out, run)
+    if run.get("network") is not None:
+        _add_network(out, run, bag)
     return out
 
 
-def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
+def _add_network(out: DemoBagSummary, run: dict[str, Any], bag: Any) -> None:
+    from .lab import loop_network_metrics, network_summary
+
+    out["network"] = network_summary(run["network"])
+    out["loop_network"] = loop_network_metrics(run, bag)
+
+
+def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> Any:
     bag = analyze_bag(run["bag"])
     topics = bag["topics"]
     prof, inp = topics.get(PROFILE), topics.get(INPUT)
@@ -286,6 +335,7 @@ def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
     })
     if bag["barrier_respected"] is not None:
         out["barrier_respected"] = bool(bag["barrier_respected"])
+    return bag
 
 
 class _Fmt(dict):  # type: ignore[type-arg]
@@ -348,7 +398,40 @@ def print_summary(summary: DemoBagSummary, stream: IO[str] = sys.stdout) -> None
     w(f"  node exit codes        {s['exit_codes']}\n")
 
 
+def _announce_network(network: NetworkSpec, rtf: float) -> None:
+    links = "; ".join(spec.format() for spec in network.links) or "every link ideal"
+    print(f"pbetc demo: on emulated hosts (plant | controller: trigger | monitor: monitor, recorder), "
+          f"real-time factor {rtf:g}{' (the default for --hosts)' if rtf == 1.0 else ''}; network seed "
+          f"{network.seed}: {links}", flush=True)
+
+
+def demo_network(args: argparse.Namespace, params_file: str) -> NetworkSpec | None:
+    """The lab's impairments for ``--hosts``: the config's ``network:`` mapping, with each ``--link``
+    replacing that direction's spec and ``--seed`` the seed; None without ``--hosts``. Also resolves
+    the real-time factor: 1 on the lab (wall delays are then simulation-time delays), else 2."""
+    hosts = bool(getattr(args, "hosts", False))
+    links, seed = list(getattr(args, "link", None) or []), getattr(args, "seed", None)
+    if args.real_time_factor is None:
+        args.real_time_factor = 1.0 if hosts else 2.0
+    if not hosts:
+        if links or seed is not None:
+            raise ParameterError("--link and --seed configure the network lab: they need --hosts")
+        return None
+    from netlab import NetworkSpec
+    from netlab.spec import parse_link
+
+    from .lab import LAB_HOSTS, network_from_config
+
+    base = network_from_config(params_file) or NetworkSpec()
+    given = {spec.name: spec for spec in (parse_link(text) for text in links)}
+    merged = [given.pop(spec.name, spec) for spec in base.links] + list(given.values())
+    net = NetworkSpec.parse([spec.format() for spec in merged], seed=base.seed if seed is None else seed,
+                            hosts=LAB_HOSTS)
+    return net
+
+
 def demo(args: argparse.Namespace) -> int:
+    network = demo_network(args, str(args.config or PAPER_EXAMPLE_YAML))
     for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
                      (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
                      (args.profile_every >= 1, f"--profile-every >= 1 (got {args.profile_every!r})")):
@@ -362,18 +445,20 @@ def demo(args: argparse.Namespace) -> int:
     strategy = cfg.strategy
     cfg.scenario(sensor_period=args.sensor_period, coarse=True)  # fail here, with the CLI's message, before any process
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
+    if network is not None:
+        _announce_network(network, args.real_time_factor)
     progress = Progress()
     run = run_graph(out, params_file, strategy=strategy.name, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
                     progress=lambda f: progress(strategy.name, f), record=not args.no_record,
-                    compression=args.compression, profile_every=args.profile_every)
+                    compression=args.compression, profile_every=args.profile_every, network=network)
     progress.done()
     summary = summarize(run, args.horizon)
     if args.compare_regular and strategy.performance:
         regular = strategy.regular().name
         run_r = run_graph(out / "regular", params_file, strategy=regular, c=0.0, horizon=args.horizon,
                           real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                          progress=lambda f: progress(regular, f))
+                          progress=lambda f: progress(regular, f), network=network)
         progress.done()
         reg = summarize(run_r, args.horizon)
         summary.update(regular_strategy=regular, regular_updates=reg["updates"],
@@ -385,5 +470,9 @@ def demo(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, summary)
     print_summary(summary)
+    if "network" in summary:
+        from .lab import print_network_summary
+
+        print_network_summary(summary)
     print(f"  logs and node summaries in {out}")
     return 1 if summary["crashed"] or summary["lost_samples"] else 0

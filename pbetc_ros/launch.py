@@ -5,6 +5,8 @@ tests use this: each node is ``python -m pbetc_ros.<node> --ros-args
 --params-file FILE -p ...``, its output in ``<out>/<node>.log``, its counters
 in ``<out>/<node>.json`` at shutdown. Discovery stays on this machine
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the caller's environment says otherwise.
+With a ``placement`` (``pbetc_ros.lab.LabLoop``), each node runs inside an emulated host of the
+network lab with that host's DDS environment.
 """
 from __future__ import annotations
 
@@ -12,12 +14,13 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from .summaries import NodeOutcome, read_summary
 
-__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph"]
+__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement"]
 
 LOG_TAIL_CHARS = 3000
 """How much of a node's log an outcome keeps (the end, where a crash shows)."""
@@ -50,11 +53,20 @@ def _param_arg(name: str, value: Any) -> str:
     return f"{name}:={text}"
 
 
+class Placement(Protocol):
+    """Where a node of a kind runs: its environment and its command line (``pbetc_ros.lab.LabLoop``)."""
+
+    def node_env(self, kind: str, env: dict[str, str]) -> dict[str, str]: ...
+
+    def node_argv(self, kind: str, argv: list[str]) -> list[str]: ...
+
+
 class NodeProcess:
-    """One node process; ``stop`` sends SIGINT and waits."""
+    """One node process; ``stop`` sends SIGINT and waits. ``wrap`` rewrites the command line
+    (e.g. to run it inside a lab host)."""
 
     def __init__(self, kind: str, out: Path, env: dict[str, str], params_file: str | None, params: dict[str, Any],
-                 name: str | None = None) -> None:
+                 name: str | None = None, wrap: Callable[[list[str]], list[str]] | None = None) -> None:
         self.kind, self.name, self.out = kind, name or kind, out
         self.summary_path = out / f"{self.name}.json"
         self.log_path = out / f"{self.name}.log"
@@ -68,8 +80,8 @@ class NodeProcess:
         self.args = args
         self.log = open(self.log_path, "w")
         try:
-            self.proc = subprocess.Popen(args, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True)
+            self.proc = subprocess.Popen(wrap(args) if wrap else args, env=env, stdout=self.log,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
         except OSError:
             self.log.close()
             raise
@@ -105,20 +117,27 @@ class NodeProcess:
 
 
 class Graph:
-    """A set of node processes sharing one private domain, parameter file and output folder."""
+    """A set of node processes sharing one private domain, parameter file and output folder
+    (and, with a ``placement``, each on its emulated host)."""
 
     def __init__(self, out: Path, params_file: str | None = None, domain_id: int | None = None,
-                 params: dict[str, Any] | None = None) -> None:
+                 params: dict[str, Any] | None = None, placement: Placement | None = None) -> None:
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.domain_id = private_domain_id() if domain_id is None else domain_id
         self.env = ros_environment(self.domain_id, self.out / "ros_log")
         self.params_file, self.params = params_file, dict(params or {})
         self.nodes: dict[str, NodeProcess] = {}
+        self.placement = placement
 
     def start(self, kind: str, name: str | None = None, **params: Any) -> NodeProcess:
         """Start ``pbetc_ros.<kind>``; ``name`` renames the node (and its status, log and summary)."""
-        node = NodeProcess(kind, self.out, self.env, self.params_file, {**self.params, **params}, name)
+        env, wrap = self.env, None
+        if self.placement is not None:
+            placement = self.placement
+            env = placement.node_env(kind, self.env)
+            wrap = lambda argv: placement.node_argv(kind, argv)  # noqa: E731
+        node = NodeProcess(kind, self.out, env, self.params_file, {**self.params, **params}, name, wrap)
         self.nodes[node.name] = node
         return node
 

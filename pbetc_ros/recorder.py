@@ -25,6 +25,7 @@ import rclpy
 import msg_schemas as ms
 from pbetc_core.validation import ParameterError
 
+from .analysis import NETWORK_KEY
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, BagError, BagWriter, ChannelSpec
 from .common import profile_publishers, run_node
 from .node import PbetcNode
@@ -50,6 +51,9 @@ class RecorderNode(PbetcNode):
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {CONFIG_KEY: self.cfg.to_yaml(), PROFILE_EVERY_KEY: str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}
+        network = self.param("record.network", "", "the network lab's impairment spec and seed (JSON), kept in the bag")
+        if network:
+            custom[NETWORK_KEY] = network
         try:
             self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in topics],
                                     compression=compression, custom_data=custom)
