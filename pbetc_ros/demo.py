@@ -432,6 +432,10 @@ def demo_network(args: argparse.Namespace, params_file: str) -> NetworkSpec | No
 
 def demo(args: argparse.Namespace) -> int:
     network = demo_network(args, str(args.config or PAPER_EXAMPLE_YAML))
+    if network is not None:
+        from .lab import require_lab
+
+        require_lab()  # no root / no namespaces: one line (LabUnavailable), before anything runs
     for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
                      (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
                      (args.profile_every >= 1, f"--profile-every >= 1 (got {args.profile_every!r})")):

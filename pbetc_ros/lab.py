@@ -26,6 +26,7 @@ the demo, a node that fails to start). No /dev/shm files are created (UDPv4 only
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import subprocess
@@ -41,14 +42,11 @@ import yaml
 
 import msg_schemas as ms
 from netlab import NetworkSpec, SpecError
+from netlab.hosts import Lab
 from netlab.stats import DROP_CAUSES
 
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", DeprecationWarning)  # pyroute2 imports sre_parse (deprecated in 3.11)
-    from netlab.hosts import Lab
-
 __all__ = ["LAB_HOSTS", "PLACEMENT", "LabLoop", "RelayWatcher", "dds_environment", "network_from_config",
-           "network_summary", "loop_network_metrics", "print_network_summary", "CATEGORIES",
+           "network_summary", "loop_network_metrics", "print_network_summary", "require_lab", "CATEGORIES",
            "OPEN_LOOP_DEFINITION"]
 
 LAB_HOSTS = ("plant", "controller", "monitor")
@@ -534,11 +532,16 @@ def print_network_summary(summary: Mapping[str, Any], stream: IO[str] = sys.stdo
           f"{_f(loop['worst_V_over_barrier_t'], '.3f')} s\n")
 
 
-def lab_unavailable_reason() -> str | None:
-    """Why this machine cannot run the lab (one line), or None (what tests skip with)."""
-    try:
-        from netlab.hosts import unavailable_reason
-    except ImportError as exc:  # pyroute2 missing
-        return f"the network lab needs pyroute2: {exc}"
-    return unavailable_reason(probe=True)
+def require_lab() -> None:
+    """Raise ``netlab.LabUnavailable`` (one line) if this process cannot run a lab (it creates and
+    removes a probe namespace to be sure)."""
+    from netlab import LabUnavailable
+    from netlab.hosts import unavailable_reason
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResourceWarning)  # pyroute2's sockets of a failed probe
+        reason = unavailable_reason(probe=True)
+        gc.collect()
+    if reason:
+        raise LabUnavailable(reason)
 

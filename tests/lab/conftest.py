@@ -1,0 +1,98 @@
+"""The closed loop across emulated hosts: real node processes in the network lab's namespaces, real
+DDS over the lab's TUN links and the impairing switch.
+
+Tests skip with the lab's own one-line reason without root (or namespaces, TUN, nsenter, pyroute2).
+Run them under the shared lock: ``flock /tmp/pbetc-heavy.lock python -m pytest tests/lab``.
+``no_leftovers`` checks after a test that nothing of it is left: no lab namespace that was not
+there before, no process inside or holding one of the namespaces seen during the test, no process
+whose command line names the test's folder, and no new /dev/shm file.
+"""
+import itertools
+import os
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy", reason="the lab loop tests need the [ros] extra")
+pytest.importorskip("pyroute2", reason="the network lab needs pyroute2 (the ros extra)")
+
+_domains = itertools.count()
+
+
+@pytest.fixture(scope="session")
+def lab_reason():
+    from netlab.hosts import unavailable_reason
+
+    return unavailable_reason(probe=True)
+
+
+@pytest.fixture
+def domain_id():
+    return 120 + (os.getpid() * 17 + next(_domains)) % 100
+
+
+def _shm():
+    return set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+
+
+def processes_naming(text):
+    """Pids of live processes whose command line contains ``text``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            found.append(int(entry))
+    return found
+
+
+class Tracker:
+    """Namespaces seen during a test (their inodes), to check later that nothing holds them."""
+
+    def __init__(self):
+        from netlab import netns
+
+        self.netns = netns
+        self.before = set(netns.listed("netlab-"))
+        self.inodes = set()
+
+    def note(self):
+        for name in set(self.netns.listed("netlab-")) - self.before:
+            try:
+                self.inodes.add(self.netns.inode(name))
+            except OSError:
+                pass
+
+    def leftovers(self, folder):
+        out = []
+        names = sorted(set(self.netns.listed("netlab-")) - self.before)
+        if names:
+            out.append(f"namespaces {names}")
+        holders = self.netns.holders(self.inodes) if self.inodes else []
+        if holders:
+            out.append(f"processes in or holding the lab's namespaces: {holders}")
+        named = processes_naming(str(folder))
+        if named:
+            out.append(f"processes naming {folder}: {named}")
+        return out
+
+
+@pytest.fixture
+def no_leftovers(lab_reason, tmp_path, monkeypatch):
+    if lab_reason:
+        pytest.skip(lab_reason)
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
+    if not os.environ.get("HOME"):
+        monkeypatch.setenv("HOME", str(tmp_path))
+    shm = _shm()
+    tracker = Tracker()
+    yield tracker
+    left = tracker.leftovers(tmp_path)
+    new_shm = sorted(f for f in _shm() - shm if f.startswith(("fastrtps", "fast_datasharing", "sem.fastrtps")))
+    if new_shm:
+        left.append(f"/dev/shm files {new_shm}")
+    assert not left, "left behind: " + "; ".join(left)
