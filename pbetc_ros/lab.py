@@ -363,10 +363,14 @@ def network_summary(net: Mapping[str, Any]) -> dict[str, Any]:
             **_link_rates(net.get("start"), net.get("end"), name),
             "classes": {cls: int(v["bytes"]) for cls, v in link.get("rtps", {}).get("classes", {}).items()},
         }
+    start, end = net.get("start"), net.get("end")
+    window = float(end["uptime_s"]) - float(start["uptime_s"]) if start and end else None
     return {"spec": net.get("spec"), "links_spec": net.get("links"), "hosts": net.get("hosts"),
             "placement": net.get("placement"), "real_time_factor": net.get("real_time_factor"),
             "time_zero": net.get("time_zero"), "time_zero_source": net.get("time_zero_source"),
             "switch_cpu_s": final.get("cpu_s"), "switch_uptime_s": final.get("uptime_s"),
+            "switch_cpu_per_s": (float(end["cpu_s"]) - float(start["cpu_s"])) / window
+            if start and end and window else None,
             "unroutable": final.get("hosts"), "links": links}
 
 
@@ -447,6 +451,7 @@ def loop_network_metrics(run: Mapping[str, Any], bag_analysis: Mapping[str, Any]
     out: dict[str, Any] = {
         "real_time_factor": rtf,
         "inputs_sent": t.get("boundary_input_sent"), "inputs_received": p.get("boundary_input_received"),
+        "inputs_delivered": len(first) if p else None,  # distinct (epoch, j) that reached the plant
         "inputs_applied": p.get("boundary_input_applied"), "inputs_stale": p.get("boundary_input_stale"),
         "inputs_repeated": p.get("boundary_input_repeated"), "inputs_missed": p.get("boundary_input_missed"),
         "input_delivery_source": source,
@@ -512,7 +517,8 @@ def print_network_summary(summary: Mapping[str, Any], stream: IO[str] = sys.stdo
           + f" {_f(link['total_bytes_per_s'], '10.0f')}\n")
     if loop:
         d, s, a = loop["input_delivery_wall_s"], loop["input_delivery_sim_s"], loop["actuation_delay_sim_s"]
-        w(f"  inputs over the network  sent {loop['inputs_sent']}, received {loop['inputs_received']}, applied "
+        w(f"  inputs over the network  sent {loop['inputs_sent']}, delivered {loop['inputs_delivered']} (received "
+          f"{loop['inputs_received']} messages), applied "
           f"{loop['inputs_applied']} (stale {loop['inputs_stale']}, repeated {loop['inputs_repeated']}, missed "
           f"{loop['inputs_missed']})\n")
         w(f"  input delivery           trigger send -> plant arrival: wall p50 {_f(d['p50'], '.3f', 1e3)} ms, p99 "

@@ -15,8 +15,17 @@
 3. The loop's need: a CETC loop at a 1 ms sensor period at real-time factor 1 sends ~1000
    profiles/s to each of two subscribers (trigger, monitor): ~2000 datagrams/s = ~4000 IP
    fragments/s of 1760 bytes, plus DDS acks and heartbeats.
-4. The fault matrix of the loop (issue 8): not here yet -- it needs the ROS demo on the lab.
-   ``FAULT_MATRIX`` below lists its cells so the later task fills in ``run_fault_matrix``.
+4. The fault matrix of the loop (``--matrix``, issue 8): the ROS loop on the lab's hosts (plant |
+   controller: trigger | monitor: monitor + recorder, ``pbetc_ros.demo.run_graph(network=...)``) at
+   real-time factor 1 under each fault of ``FAULTS`` (impairing both directions of the plant <->
+   controller pair, the loop's sensor and actuation links; the outage only the actuation link) x
+   ``STRATEGIES``, each cell from one seed (``--seed``, the same for every cell, so the strategies meet
+   the same burst timelines and the same per-datagram draws), horizon ``--horizon`` (60 s). Columns:
+   updates, samples lost (trigger / monitor), inputs applied / sent, input delivery delay p50 / p99 /
+   max (trigger send -> plant arrival, wall = simulation time at rtf 1), open-loop time, barrier
+   respected (monitor, bag) and the worst V/barrier with its time (offline, from the bag). Next to it
+   the lab's ceiling for 1760-byte datagrams and the loop's measured need (p-cetc, ideal cell).
+   ``--cells`` / ``--strategies`` pick a subset. Long: ~70 s per cell (27 cells: ~32 min).
 
 Everything runs at real time on this machine; 3 processes (sender, switch, receiver) share its
 cores with whatever else runs, so numbers are this machine's, at this load (printed).
@@ -47,24 +56,183 @@ DELAYS = ("5ms~2ms", "20ms~5ms", "50ms~20ms", "0ms")
 LOOP_NEED = {"datagrams_per_s": 2000, "fragments_per_s": 4000, "size": 1760}
 
 # The loop's fault matrix (issue 8): each cell one seed, real-time factor 1, horizon 60 s, for
-# each strategy. Filled in by the task that runs the ROS demo on the lab (`pbetc demo --hosts`).
-FAULT_MATRIX: dict[str, list[str]] = {
-    "ideal": [],
-    "loss 1%": ["plant>controller:loss=1%", "controller>plant:loss=1%"],
-    "loss 5%": ["plant>controller:loss=5%", "controller>plant:loss=5%"],
-    "loss 20%": ["plant>controller:loss=20%", "controller>plant:loss=20%"],
-    "bursty loss, mean burst 50 ms": ["plant>controller:burst=5%/50ms", "controller>plant:burst=5%/50ms"],
-    "delay 5 ms +- 2": ["plant>controller:delay=5ms~2ms", "controller>plant:delay=5ms~2ms"],
-    "delay 20 ms +- 5": ["plant>controller:delay=20ms~5ms", "controller>plant:delay=20ms~5ms"],
-    "delay 50 ms +- 20": ["plant>controller:delay=50ms~20ms", "controller>plant:delay=50ms~20ms"],
-    "2 s outage of the input link": ["controller>plant:outage=20s+2s"],
-}
-STRATEGIES = ("p-cetc c=1 (sensor period 1 ms)", "p-petc c=1 (h = 10 ms)", "p-stc c=0.01")
+# each strategy; faults on both directions of the loop's pair (plant <-> controller).
+def _both(keys: str) -> list[str]:
+    return [f"plant>controller:{keys}", f"controller>plant:{keys}"]
 
 
-def run_fault_matrix() -> list[dict[str, Any]]:
-    """The loop under each cell of ``FAULT_MATRIX`` x ``STRATEGIES`` -- not implemented yet."""
-    raise NotImplementedError("the fault matrix needs the ROS demo on the lab (issue 8, items 2 and 4)")
+FAULTS: list[tuple[str, str, list[str]]] = [  # (key for --cells, label, --link specs)
+    ("ideal", "ideal", []),
+    ("loss1", "loss 1%", _both("loss=1%")),
+    ("loss5", "loss 5%", _both("loss=5%")),
+    ("loss20", "loss 20%", _both("loss=20%")),
+    ("burst", "bursty loss, mean burst 50 ms", _both("burst=5%/50ms")),
+    ("delay5", "delay 5 ms +- 2", _both("delay=5ms~2ms")),
+    ("delay20", "delay 20 ms +- 5", _both("delay=20ms~5ms")),
+    ("delay50", "delay 50 ms +- 20", _both("delay=50ms~20ms")),
+    ("outage", "2 s outage of the input link", ["controller>plant:outage={start}s+2s"]),
+]
+FAULT_MATRIX: dict[str, list[str]] = {label: links for _, label, links in FAULTS}
+STRATEGIES: list[tuple[str, str, float, float]] = [  # (key, label, c, sensor period)
+    ("p-cetc", "p-cetc c=1 (sensor period 1 ms)", 1.0, 0.001),
+    ("p-petc", "p-petc c=1 (h = 10 ms)", 1.0, 0.01),
+    ("p-stc", "p-stc c=0.01", 0.01, 0.001),
+]
+
+
+def outage_start(horizon: float) -> float:
+    """20 s into the run (issue 8), or a third of a shorter horizon."""
+    return 20.0 if horizon >= 30.0 else round(horizon / 3.0, 3)
+
+
+def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float, float], horizon: float,
+             seed: int, out: Path, keep_bags: bool = False) -> dict[str, Any]:
+    """One cell: the loop in a fresh lab with this fault, recorded, summarised; a failure is a row
+    with ``error`` (the matrix goes on)."""
+    import shutil
+
+    from pbetc_ros import PAPER_EXAMPLE_YAML
+    from pbetc_ros.demo import run_graph, summarize
+
+    key, label, links = fault
+    skey, slabel, c, period = strategy
+    specs = [text.format(start=outage_start(horizon)) for text in links]
+    row: dict[str, Any] = {"fault": key, "fault_label": label, "strategy": skey, "strategy_label": slabel,
+                           "links": specs, "seed": seed, "horizon_s": horizon}
+    t0 = time.monotonic()
+    try:
+        run = run_graph(out, str(PAPER_EXAMPLE_YAML), strategy=skey, c=c, horizon=horizon, real_time_factor=1.0,
+                        sensor_period=period, network=NetworkSpec.parse(specs, seed=seed), record=True)
+        summary = summarize(run, horizon)
+    except (RuntimeError, TimeoutError, OSError) as e:
+        row.update(error=str(e).splitlines()[0], wall_s=time.monotonic() - t0)
+        return row
+    finally:
+        if not keep_bags:
+            shutil.rmtree(out / "bag", ignore_errors=True)
+    loop, net = summary["loop_network"], summary["network"]
+    d = loop["input_delivery_wall_s"]
+    pc, cp = net["links"]["plant>controller"], net["links"]["controller>plant"]
+    row.update({
+        "updates": summary["updates"], "crashed": sorted(summary["crashed"]),
+        "lost_trigger": loop["lost_samples_trigger"], "lost_monitor": loop["lost_samples_monitor"],
+        "inputs_sent": loop["inputs_sent"], "inputs_received": loop["inputs_received"],
+        "inputs_delivered": loop["inputs_delivered"],
+        "inputs_applied": loop["inputs_applied"],
+        "delay_p50_ms": _ms(d["p50"]), "delay_p99_ms": _ms(d["p99"]), "delay_max_ms": _ms(d["max"]),
+        "actuation_p50_ms": _ms(loop["actuation_delay_sim_s"]["p50"]),
+        "actuation_max_ms": _ms(loop["actuation_delay_sim_s"]["max"]),
+        "open_loop_s": loop["open_loop_s"], "open_loop_longest_s": loop["open_loop_longest_s"],
+        "barrier_monitor": loop["barrier_respected_monitor"], "barrier_bag": loop["barrier_respected_bag"],
+        "worst_ratio": loop["worst_V_over_barrier"], "worst_t": loop["worst_V_over_barrier_t"],
+        "dropped_pc": pc["dropped"]["datagrams"], "offered_pc": pc["offered"]["datagrams"],
+        "dropped_cp": cp["dropped"]["datagrams"], "offered_cp": cp["offered"]["datagrams"],
+        "sensor_link_Bps": pc["total_bytes_per_s"], "actuation_link_Bps": cp["total_bytes_per_s"],
+        "sensor_link_dps": pc["datagrams_per_s"],
+        "loop_datagrams_per_s": sum(v["datagrams_per_s"] or 0 for v in net["links"].values()),
+        "switch_cpu_per_s": net["switch_cpu_per_s"],
+        "wall_s": time.monotonic() - t0,
+    })
+    return row
+
+
+def _ms(v: float | None) -> float | None:
+    return None if v is None else 1e3 * v
+
+
+def run_fault_matrix(horizon: float = 60.0, seed: int = 1, cells: list[str] | None = None,
+                     strategies: list[str] | None = None, out: Path | None = None,
+                     keep_bags: bool = False) -> list[dict[str, Any]]:
+    """The loop under each cell of ``FAULTS`` x ``STRATEGIES`` (or the chosen subset), printing each row."""
+    import tempfile
+
+    faults = [f for f in FAULTS if not cells or f[0] in cells]
+    strats = [s for s in STRATEGIES if not strategies or s[0] in strategies]
+    unknown = (sorted(set(cells or []) - {f[0] for f in FAULTS})
+               + sorted(set(strategies or []) - {s[0] for s in STRATEGIES}))
+    if unknown:
+        raise SystemExit(f"bench_network: unknown cell or strategy {unknown}; cells: {[f[0] for f in FAULTS]}, "
+                         f"strategies: {[s[0] for s in STRATEGIES]}")
+    base = out or Path(tempfile.mkdtemp(prefix="pbetc-matrix-"))
+    total = len(faults) * len(strats)
+    rows: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    for fault in faults:
+        for strat in strats:
+            n = len(rows) + 1
+            row = run_cell(fault, strat, horizon, seed, base / f"{fault[0]}-{strat[0]}", keep_bags)
+            rows.append(row)
+            elapsed = time.monotonic() - t0
+            eta = elapsed / n * (total - n)
+            print(f"  [{n:2d}/{total}] {fault[1]:30s} x {strat[0]:6s}: {matrix_line(row)}  "
+                  f"({row['wall_s']:.0f} s; ETA {eta / 60:.1f} min)", flush=True)
+    return rows
+
+
+def _fmt(v: Any, spec: str) -> str:
+    if v is None or isinstance(v, bool):
+        return "n/a" if v is None else str(v)
+    return format(v, spec)
+
+
+def matrix_line(r: dict[str, Any]) -> str:
+    if r.get("error"):
+        return f"ERROR {r['error']}"
+    return (f"updates {r['updates']}, lost {r['lost_trigger']}/{r['lost_monitor']}, inputs delivered "
+            f"{r['inputs_delivered']}/{r['inputs_sent']} (applied {r['inputs_applied']}), delay p50/p99/max "
+            f"{_fmt(r['delay_p50_ms'], '.1f')}/"
+            f"{_fmt(r['delay_p99_ms'], '.1f')}/{_fmt(r['delay_max_ms'], '.1f')} ms, open loop "
+            f"{_fmt(r['open_loop_s'], '.3f')} s, barrier {r['barrier_monitor']}/{r['barrier_bag']}, worst V/barrier "
+            f"{_fmt(r['worst_ratio'], '.4f')}" + (f", CRASHED {r['crashed']}" if r.get("crashed") else ""))
+
+
+def matrix_table(rows: list[dict[str, Any]]) -> str:
+    """The matrix as a Markdown table (what the README shows)."""
+    head = ("| fault | strategy | updates | samples lost (trigger / monitor) | inputs delivered / sent (applied) | "
+            "input delay p50 / p99 / max [ms] | open loop [s] (longest) | barrier respected (monitor / bag) | "
+            "worst V/barrier (at t [s]) |")
+    lines = [head, "|" + " --- |" * 9]
+    for r in rows:
+        if r.get("error"):
+            lines.append(f"| {r['fault_label']} | {r['strategy']} | ERROR: {r['error']} |" + " |" * 6)
+            continue
+        crashed = f" (crashed: {', '.join(r['crashed'])})" if r.get("crashed") else ""
+        lines.append(
+            f"| {r['fault_label']} | {r['strategy']}{crashed} | {r['updates']} | {r['lost_trigger']} / "
+            f"{r['lost_monitor']} | {r['inputs_delivered']} / {r['inputs_sent']} ({r['inputs_applied']}) | "
+            f"{_fmt(r['delay_p50_ms'], '.1f')} / "
+            f"{_fmt(r['delay_p99_ms'], '.1f')} / {_fmt(r['delay_max_ms'], '.1f')} | {_fmt(r['open_loop_s'], '.3f')} "
+            f"({_fmt(r['open_loop_longest_s'], '.3f')}) | {r['barrier_monitor']} / {r['barrier_bag']} | "
+            f"{_fmt(r['worst_ratio'], '.4f')} ({_fmt(r['worst_t'], '.2f')}) |")
+    return "\n".join(lines)
+
+
+def ceiling_1760() -> list[dict[str, Any]]:
+    """The ceiling ladder for 1760-byte datagrams only, up to the first lossy step."""
+    rows = []
+    for rate in RATES:
+        row = ceiling_step(rate, 1760)
+        rows.append(row)
+        print(f"  ceiling 1760 B {rate:6d}/s: lost {row['lost']}, switch CPU {row['switch_cpu_per_wall_s']:.2f} s/s",
+              flush=True)
+        if row["lost"]:
+            break
+    return rows
+
+
+def need_vs_ceiling(rows: list[dict[str, Any]], ceil: list[dict[str, Any]]) -> str:
+    ok = [r for r in ceil if not r["lost"]]
+    top = max(ok, key=lambda r: r["rate_offered"]) if ok else None
+    lines = ["", "The lab's ceiling next to the loop's need (1760-byte datagrams = one profile, 2 IP fragments):"]
+    if top:
+        lines.append(f"  ceiling: {top['rate_offered']} datagrams/s at zero loss ({top['fragments_per_s']} "
+                     f"fragments/s), switch CPU {top['switch_cpu_per_wall_s']:.2f} s/s")
+    for r in rows:
+        if r.get("fault") == "ideal" and not r.get("error"):
+            lines.append(f"  need, {r['strategy']} ideal cell (measured): {r['loop_datagrams_per_s']:.0f} "
+                         f"datagrams/s on all links ({r['sensor_link_dps']:.0f}/s on plant>controller, "
+                         f"{r['sensor_link_Bps'] / 1e6:.2f} MB/s), switch CPU {r['switch_cpu_per_s']:.2f} s/s")
+    return "\n".join(lines)
 
 
 def tun_tx_dropped(lab: Lab, host: str) -> int:
@@ -190,22 +358,23 @@ def table(ceil: list[dict[str, Any]], delays: list[dict[str, Any]]) -> str:
                      f"{r['measured_p50_ms']:>9.3f} {r['model_p99_ms']:>8.3f} {r['drawn_p99_ms']:>9.3f} "
                      f"{r['measured_p99_ms']:>9.3f} "
                      f"{r['error_p50_ms']:>8.3f} {r['error_p99_ms']:>8.3f} {r['error_max_ms']:>8.3f}")
-    lines += ["", "Fault matrix of the loop: not run yet (needs `pbetc demo --hosts`); cells: "
-              + "; ".join(FAULT_MATRIX) + f" x {len(STRATEGIES)} strategies."]
     return "\n".join(lines)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", help="write all rows here")
-    ap.add_argument("--matrix", action="store_true", help="run the loop's fault matrix (not available yet)")
+    ap.add_argument("--matrix", action="store_true", help="run the loop's fault matrix instead (long: ~32 min)")
+    ap.add_argument("--horizon", type=float, default=60.0, help="matrix: simulated seconds per cell (default 60)")
+    ap.add_argument("--seed", type=int, default=1, help="matrix: the seed of every cell (default 1)")
+    ap.add_argument("--cells", nargs="+", metavar="FAULT",
+                    help=f"matrix: only these faults ({' '.join(f[0] for f in FAULTS)})")
+    ap.add_argument("--strategies", nargs="+", metavar="S", help="matrix: only these (p-cetc p-petc p-stc)")
+    ap.add_argument("--out", help="matrix: keep each cell's logs and summaries here")
+    ap.add_argument("--keep-bags", action="store_true", help="matrix: keep each cell's bag (~100 MB per 1 kHz cell)")
     args = ap.parse_args()
     if args.matrix:
-        try:
-            run_fault_matrix()
-        except NotImplementedError as e:
-            print(f"bench_network: {e}", file=sys.stderr)
-            return 2
+        return matrix_main(args)
     t0 = time.monotonic()
     print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
     try:
@@ -220,6 +389,31 @@ def main() -> int:
     print(f"\n(wall {time.monotonic() - t0:.0f} s; load average after: {os.getloadavg()[0]:.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps({"ceiling": ceil, "delay": delays, "loop_need": LOOP_NEED}, indent=1))
+    return 0
+
+
+def matrix_main(args: argparse.Namespace) -> int:
+    t0 = time.monotonic()
+    print(f"fault matrix at real-time factor 1, horizon {args.horizon:g} s, seed {args.seed}; load average before: "
+          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
+    try:
+        rows = run_fault_matrix(args.horizon, args.seed, args.cells, args.strategies,
+                                Path(args.out) if args.out else None, args.keep_bags)
+        print("ceiling (1760-byte datagrams, ideal link):", flush=True)
+        ceil = ceiling_1760()
+    except LabUnavailable as e:
+        print(f"bench_network: {e}", file=sys.stderr)
+        return 1
+    print()
+    print(matrix_table(rows))
+    print(need_vs_ceiling(rows, ceil))
+    broke = [f"{r['fault_label']} x {r['strategy']} (worst V/barrier {_fmt(r['worst_ratio'], '.4f')})" for r in rows
+             if r.get("barrier_monitor") is False or r.get("barrier_bag") is False]
+    print("\nbarrier broke in: " + ("; ".join(broke) if broke else "no cell"))
+    print(f"\n(wall {(time.monotonic() - t0) / 60:.1f} min; load average after: {os.getloadavg()[0]:.2f})")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"matrix": rows, "ceiling_1760": ceil, "horizon_s": args.horizon,
+                                               "seed": args.seed}, indent=1))
     return 0
 
 
