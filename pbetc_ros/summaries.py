@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, TypedDict
 
 __all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "NodeOutcome", "status_key",
-           "status_values", "read_summary"]
+           "status_values", "read_summary", "SendRecord"]
 
 
 class InputRecord(TypedDict):
@@ -30,6 +30,20 @@ class InputRecord(TypedDict):
     received_wall: float  # time.time() at arrival (one clock for every process on this machine)
     applied_t: float | None  # simulation time it took effect
     outcome: str
+
+
+class SendRecord(TypedDict):
+    """One boundary input as the trigger published it (the trigger's ``sends`` list, issue 9; the
+    network summary, ``pbetc_ros.lab.loop_network_metrics``, takes the send wall times from it when it
+    is there, else from the bag's DDS source timestamps): ``resend`` marks a repeat of an input
+    already sent."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    sent_wall: float  # time.time() just before publishing (one clock for every process on this machine)
+    resend: bool
 
 
 class PlantSummary(TypedDict):

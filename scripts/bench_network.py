@@ -91,6 +91,7 @@ def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float,
     with ``error`` (the matrix goes on)."""
     import shutil
 
+    from pbetc_core.output import write_json
     from pbetc_ros import PAPER_EXAMPLE_YAML
     from pbetc_ros.demo import run_graph, summarize
 
@@ -104,6 +105,7 @@ def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float,
         run = run_graph(out, str(PAPER_EXAMPLE_YAML), strategy=skey, c=c, horizon=horizon, real_time_factor=1.0,
                         sensor_period=period, network=NetworkSpec.parse(specs, seed=seed), record=True)
         summary = summarize(run, horizon)
+        write_json(out / "summary.json", summary)
     except (RuntimeError, TimeoutError, OSError) as e:
         row.update(error=str(e).splitlines()[0], wall_s=time.monotonic() - t0)
         return row

@@ -36,7 +36,9 @@ def wait_for_text(path, text, proc, timeout):
     pytest.fail(f"{text!r} did not appear in {path} within {timeout} s")
 
 
-def test_sigint_to_demo_hosts_mid_run_removes_everything(tmp_path, domain_id, no_leftovers):
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, -signal.SIGTERM)])
+def test_a_signal_to_demo_hosts_mid_run_removes_everything(tmp_path, domain_id, no_leftovers, sig, code):
+    """SIGINT: the demo says 'interrupted' and exits 130; SIGTERM: it tears down, then dies of the signal."""
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "demo", "--hosts", "--strategy", "p-petc",
                              "--horizon", "60", "--out", str(out)], env=demo_env(domain_id), stdout=subprocess.PIPE,
@@ -47,14 +49,16 @@ def test_sigint_to_demo_hosts_mid_run_removes_everything(tmp_path, domain_id, no
         assert len(names) == 3, names
         no_leftovers.note()
         assert netns.holders(no_leftovers.inodes), "no process in the lab while the loop runs"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 130, stdout + stderr
-    assert "interrupted" in stderr and "Traceback" not in stderr, stderr
+    assert proc.returncode == code, stdout + stderr
+    assert "Traceback" not in stderr, stderr
+    if sig == signal.SIGINT:
+        assert "interrupted" in stderr, stderr
     assert netns.listed(f"netlab-{proc.pid}-") == []
     # the nodes were stopped by SIGTERM and wrote their summaries on the way out
     assert (out / "plant.json").is_file() and (out / "trigger.json").is_file()
