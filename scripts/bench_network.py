@@ -25,7 +25,7 @@
    max (trigger send -> plant arrival, wall = simulation time at rtf 1), open-loop time, barrier
    respected (monitor, bag) and the worst V/barrier with its time (offline, from the bag). Next to it
    the lab's ceiling for 1760-byte datagrams and the loop's measured need (p-cetc, ideal cell).
-   ``--cells`` / ``--strategies`` pick a subset. Long: ~70 s per cell (27 cells: ~32 min).
+   ``--cells`` / ``--strategies`` pick a subset. Long: 70-100 s per cell (30 cells: ~40 min).
 
 Everything runs at real time on this machine; 3 processes (sender, switch, receiver) share its
 cores with whatever else runs, so numbers are this machine's, at this load (printed).
@@ -71,6 +71,9 @@ FAULTS: list[tuple[str, str, list[str]]] = [  # (key for --cells, label, --link 
     ("delay20", "delay 20 ms +- 5", _both("delay=20ms~5ms")),
     ("delay50", "delay 50 ms +- 20", _both("delay=50ms~20ms")),
     ("outage", "2 s outage of the input link", ["controller>plant:outage={start}s+2s"]),
+    # not in the list: its 20 s window holds no event of p-cetc / p-petc in the paper's example
+    # (events near 0, 5.3, 15.5, 25.6 s), so this row puts the same outage over the event at 5.3 s
+    ("outage_event", "2 s outage of the input link over an event", ["controller>plant:outage=5s+2s"]),
 ]
 FAULT_MATRIX: dict[str, list[str]] = {label: links for _, label, links in FAULTS}
 STRATEGIES: list[tuple[str, str, float, float]] = [  # (key, label, c, sensor period)
@@ -116,7 +119,8 @@ def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float,
     d = loop["input_delivery_wall_s"]
     pc, cp = net["links"]["plant>controller"], net["links"]["controller>plant"]
     row.update({
-        "updates": summary["updates"], "crashed": sorted(summary["crashed"]),
+        "updates": (run.get("trigger") or {}).get("updates"), "updates_recorded": summary["updates"],
+        "crashed": sorted(summary["crashed"]),
         "lost_trigger": loop["lost_samples_trigger"], "lost_monitor": loop["lost_samples_monitor"],
         "inputs_sent": loop["inputs_sent"], "inputs_received": loop["inputs_received"],
         "inputs_delivered": loop["inputs_delivered"],
