@@ -222,6 +222,7 @@ class LabLoop:
         self.lab = Lab(list(LAB_HOSTS), network, rtf=self.rtf, stats_path=self.out / "network_stats.json")
         self.time_zero: float | None = None
         self.time_zero_source: str | None = None
+        self._zero_lock = threading.Lock()
         self.snapshots: dict[str, dict[str, Any]] = {}
         self._relay_log: IO[str] | None = None
         self.watcher_: RelayWatcher | None = None
@@ -266,13 +267,16 @@ class LabLoop:
         self._set_time_zero(wall - stamp / self.rtf, "clock")
 
     def _set_time_zero(self, at: float, source: str) -> None:
-        if self.time_zero is not None:
-            return
-        try:
-            self.lab.set_time_zero(at=at, rtf=self.rtf)
-        except Exception:  # the lab is closing (a signal); nothing to lay out any more
-            return
-        self.time_zero, self.time_zero_source = at, source
+        """Once only (the relay's reader thread and the main thread may both get here): setting it
+        again would lay the burst timelines out anew."""
+        with self._zero_lock:
+            if self.time_zero is not None:
+                return
+            try:
+                self.lab.set_time_zero(at=at, rtf=self.rtf)
+            except Exception:  # the lab is closing (a signal); nothing to lay out any more
+                return
+            self.time_zero, self.time_zero_source = at, source
 
     def clock_started(self) -> None:
         """The plant's clock runs: make sure the time zero is set (from /clock, else from the plant's
