@@ -1,6 +1,6 @@
 """``pbetc``: design, simulate and reproduce the paper from the command line.
 
-The core registers ``design``, ``simulate``, ``table`` and ``figures``; other
+The core registers ``design``, ``simulate``, ``table``, ``figures``, ``sweep`` and ``sweep-plot``; other
 packages add theirs through the ``pbetc.commands`` entry-point group (a callable
 taking the argparse sub-parsers), so the core never imports them: ``pbetc_ros``
 adds ``demo``, ``run``, ``analyze``, ``replay`` and ``bag``. A command returns its
@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING, Any
 from .config import Config, load_config
 from .design import DesignWarning
 from .output import Progress, write_json
-from .simulate import SimulationResult, simulate
+from .simulate import DEFAULT_ENGINE, ENGINES, SimulationResult, simulate
 from .strategy import STRATEGIES
 from .validation import ParameterError
 
-__all__ = ["main", "build_parser", "register", "COMMAND_GROUP"]
+__all__ = ["main", "build_parser", "register", "add_config_arguments", "add_quiet_argument", "COMMAND_GROUP"]
 
 COMMAND_GROUP = "pbetc.commands"
 """Entry-point group of command providers: ``name = "module:register"``, ``register(subparsers)``."""
@@ -36,6 +36,7 @@ EPILOG = """examples:
   pbetc simulate --strategy p-cetc     P-CETC on the paper's example, 500 s
   pbetc table                          the paper's Table 1 beside the paper's values
   pbetc figures --out figs             PNG versions of the Section 4 figures
+  pbetc sweep SPEC --out DIR           a design-space sweep on every core (or --dask), resumable
 Configs are ROS 2 parameter files; the built-in default is the paper's Section 4 example
 (also shipped as pbetc_ros/config/paper_example.yaml)."""
 
@@ -78,7 +79,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = _config(args)
     scenario = cfg.scenario(sensor_period=args.sensor_period, allow_violations=args.allow_design_violations)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     label = str(scenario.strategy)
     res = simulate(scenario, horizon=args.horizon, engine=args.engine, progress=lambda f: progress(label, f))
     progress.done()
@@ -130,7 +131,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     from .report import format_table, table1
 
     cfg = _config(args)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     rows = table1(cfg, horizon=args.horizon, engine=args.engine, allow_violations=args.allow_design_violations,
                   progress=progress)
     progress.done()
@@ -147,7 +148,7 @@ def cmd_figures(args: argparse.Namespace) -> int:
     from .report import figures
 
     cfg = _config(args)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
     paths = figures(cfg, Path(args.out), horizon=args.horizon, allow_violations=args.allow_design_violations,
                     progress=progress)
     progress.done()
@@ -167,6 +168,11 @@ def add_config_arguments(p: argparse.ArgumentParser, strategy: bool = True, allo
         p.add_argument("--c", type=float, metavar="C", help="performance-barrier weight c >= 0 (overrides trigger.c)")
 
 
+def add_quiet_argument(p: argparse.ArgumentParser) -> None:
+    """--quiet: no live status line (:class:`~pbetc_core.output.Progress`; it is off anyway off a terminal)."""
+    p.add_argument("--quiet", action="store_true", help="no live status line (off anyway when not on a terminal)")
+
+
 if TYPE_CHECKING:
     SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
 else:
@@ -175,7 +181,7 @@ else:
 
 
 def register(sub: SubParsers) -> None:
-    """The core's commands: design, simulate, table, figures."""
+    """The core's commands: design, simulate, table, figures, sweep, sweep-plot."""
     p = sub.add_parser("design", help="derived event-trigger parameters and their conditions")
     add_config_arguments(p)
     p.add_argument("--json", metavar="FILE", help="write every parameter and condition as JSON")
@@ -187,24 +193,31 @@ def register(sub: SubParsers) -> None:
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
     p.add_argument("--sensor-period", type=float, metavar="S",
                    help="how often the trigger sees a profile sample, a multiple of dt (default dt)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal",
-                   help="modal: exact block propagation (default); plain: step-by-step reference")
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
+                   help="blocks: exact inter-event blocks (default); modal: exact block propagation; "
+                        "plain: step-by-step reference")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON (undefined values are null)")
     p.add_argument("--plot", metavar="FILE.png", help="write V, ||u||, dwell times and updates as a PNG")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("table", help="the paper's Table 1 with the paper's values")
     add_config_arguments(p, strategy=False)
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
-    p.add_argument("--engine", choices=("modal", "plain"), default="modal", help=argparse.SUPPRESS)
+    p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE, help=argparse.SUPPRESS)
     p.add_argument("--json", metavar="FILE", help="write rows as JSON")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_table)
 
     p = sub.add_parser("figures", help="PNG versions of the Section 4 figures")
     add_config_arguments(p, strategy=False)
     p.add_argument("--out", default="figures", metavar="DIR", help="output folder (default ./figures)")
     p.add_argument("--horizon", type=float, default=500.0, metavar="T", help="simulated seconds (default 500)")
+    add_quiet_argument(p)
     p.set_defaults(func=cmd_figures)
+
+    from .sweep.cli import register as register_sweep
+    register_sweep(sub)
 
 
 def _register_plugins(sub: SubParsers) -> list[str]:

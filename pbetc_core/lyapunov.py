@@ -19,12 +19,19 @@ For the robust variant the branch (c or 0) is the one of the earlier sample.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any, Union
 
 import numpy as np
 from scipy.signal import lfilter
 
 from .design import TriggerDesign
+
+Values = Union[float, np.ndarray]
+"""A number or an array of them: the formulas below work on both."""
+State = tuple[float, float, float, float, tuple[float, float]]
+"""(t, m, W, U, g_prev) after a committed sample (:meth:`PerformanceState.snapshot`)."""
 
 __all__ = ["Samples", "ProfileFunctionals", "PerformanceState", "PerformanceTracker"]
 
@@ -46,20 +53,29 @@ class Samples:
     def __len__(self) -> int:
         return len(self.t)
 
-    def __getitem__(self, index) -> "Samples":
+    def __getitem__(self, index: int | slice | np.ndarray) -> Samples:
         return Samples(*(np.atleast_1d(getattr(self, f)[index]) for f in ("t", "ku", "u1", "nu2", "nw2")))
+
+    def window(self, start: int, stop: int) -> Samples:
+        """Samples start..stop-1 (views)."""
+        return Samples(self.t[start:stop], self.ku[start:stop], self.u1[start:stop], self.nu2[start:stop],
+                       self.nw2[start:stop])
+
+    def at(self, index: int) -> Samples:
+        """Sample ``index`` with scalar fields (for the per-sample formulas)."""
+        return Samples(self.t[index], self.ku[index], self.u1[index], self.nu2[index], self.nw2[index])
 
 
 class ProfileFunctionals:
     """Maps profiles on the grid to :class:`Samples`; the same quadrature as the design."""
 
-    def __init__(self, design: TriggerDesign):
+    def __init__(self, design: TriggerDesign) -> None:
         grid = design.plant.grid
         self.grid = grid
         self.k_weights = grid.weights * design.kernels.k  # (etcla): U = int k u
         self.transform = np.eye(grid.nodes) - grid.volterra(design.kernels.K)  # (ctbtd)
 
-    def __call__(self, t, profiles: np.ndarray) -> Samples:
+    def __call__(self, t: Values, profiles: np.ndarray) -> Samples:
         """``profiles``: (nodes,) or (n, nodes) with times ``t``."""
         u = np.atleast_2d(np.asarray(profiles, dtype=float))
         w = u @ self.transform.T
@@ -78,101 +94,169 @@ class PerformanceState:
     ``U`` was held; ``apply_input`` records an update at the last sample.
     """
 
-    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False) -> None:
         self.p, self.c, self.robust = design, float(c), bool(robust)
-        self.t = self.m = self.U = self.V0 = self.g_prev = self.W = None
+        # set by start(): the last committed sample's time, m, W, the held input, the barrier's V0 and the
+        # parts of the forcing just after that sample
+        self.t = self.m = self.U = self.V0 = self.W = math.nan
+        self.g_prev: tuple[float, float] = (math.nan, math.nan)
 
     # -- formulas ---------------------------------------------------------------
-    def barrier(self, t):
+    def barrier(self, t: Values) -> Any:
         """e^{-b* t} V0 (hhf), (asrt)."""
         return self.V0 * np.exp(-self.p.b_star * np.asarray(t))
 
-    def lyapunov(self, nw2, m):
+    def lyapunov(self, nw2: Values, m: Values) -> Any:
         """(abx) / (apry): V = B/2 ||w||^2 + m."""
         return 0.5 * self.p.B * np.asarray(nw2) + m
 
-    def residual(self, t, nw2, m):
+    def residual(self, t: Values, nw2: Values, m: Values) -> Any:
         """(aacbnmh): W = e^{-b* t} V0 - V."""
         return self.barrier(t) - self.lyapunov(nw2, m)
 
     BARRIER_RTOL = 1e-9
     """W may fall this far below 0, relative to the barrier, before V counts as above it (rounding)."""
 
-    def above_barrier(self, t, W):
+    def above_barrier(self, t: Values, W: Values) -> Any:
         """V > barrier beyond rounding, i.e. W < -1e-9 e^{-b* t} V0 (asrt)."""
         return np.asarray(W) < -self.BARRIER_RTOL * self.barrier(t)
 
-    def weight(self, W):
+    def weight(self, W: Values) -> Any:
         """W (mgw) or max{0, W} (mgwd) for the robust variant."""
         return np.maximum(W, 0.0) if self.robust else W
 
-    def forcing(self, s: Samples, d):
+    def forcing(self, s: Samples, d: Values) -> tuple[Any, Any]:
         """Parts of g in dm/dt = -(eta + c) m + g0 + c g1 (ggl)/(ggld), W = g1 - m."""
         p = self.p
         g0 = -p.rho * d**2 + p.beta1 * s.nu2 + p.beta2 * s.u1**2
         g1 = self.barrier(s.t) - 0.5 * p.B * s.nw2
         return g0, g1
 
-    def gamma_continuous(self, d, m, W):
+    def gamma_continuous(self, d: Values, m: Values, W: Values) -> Any:
         """(mgw)/(mgwd): Gamma = d^2 - gamma m - (c/rho) W."""
         p = self.p
         return d**2 - p.gamma * m - (self.c / p.rho) * self.weight(W)
+
+    def gamma_ahead(self, d: Values, m: Values, W: Values, h: float) -> Any:
+        """(tildeGqwrefa) with period h: Gamma~ = (a + gamma rho) e^{a h} d^2 - gamma rho d^2 - gamma a m
+        - (a c/rho) e^{-c h} W, at a sample with d, m, W.
+
+        By (ineq) (Proposition imptnt), if the input is held, (qptya) holds and 0 < h <= tau (hjgfs),
+        Gamma~ <= 0 at a sample guarantees Gamma <= 0 for the next h seconds: the PETC check, and the
+        bound the gap rules of :mod:`pbetc_core.actuation` use for a gap of length h.
+        """
+        p, c = self.p, self.c
+        return ((p.a + p.gamma * p.rho) * np.exp(p.a * h) * d**2 - p.gamma * p.rho * d**2
+                - p.gamma * p.a * m - (p.a * c / p.rho) * np.exp(-c * h) * self.weight(W))
 
     # -- state ----------------------------------------------------------------
     def start(self, s0: Samples) -> float:
         """First sample: V0 = V(0) (asf) with m(0) = m0; returns U_0 (an event at t = 0)."""
         self.t, self.m = float(s0.t[0]), float(self.p.m0)
         self.V0 = float(self.lyapunov(s0.nw2[0], self.m))
-        self.V0 *= np.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
+        self.V0 *= math.exp(self.p.b_star * self.t)  # barrier anchored at t = 0
         self.W = float(self.residual(self.t, s0.nw2[0], self.m))
         self.U = float(s0.ku[0])
-        self.g_prev = tuple(float(v[0]) for v in self.forcing(s0, np.zeros(1)))
+        self._restart(s0.at(0))
         return self.U
 
-    def _c_eff(self, W) -> float:
+    def _c_eff(self, W: float) -> float:
         return 0.0 if (self.robust and W < 0) else self.c
 
-    def advance(self, s: Samples):
-        """Integrate m through the block ``s`` (input held at ``self.U``).
+    @staticmethod
+    def interval_weights(a: float, D: Values) -> tuple[Any, Any, Any]:
+        """The integration rule over intervals D: m1 = E m0 + w0 g0 + w1 g1.
 
-        Returns (d, m, W, (g0, g1)): arrays at the block's samples, before any update, and the
+        E = e^{-a D}, w0 = phi1 - phi2, w1 = phi2, phi1 = (1 - e^{-a D})/a, phi2 = (D - phi1)/(a D);
+        g0 just after the earlier sample, g1 just before the later one. D a number or an array.
+        """
+        E = np.exp(-a * D)
+        phi1 = -np.expm1(-a * D) / a
+        phi2 = (D - phi1) / (a * D)
+        return E, phi1 - phi2, phi2
+
+    def advance(self, s: Samples, updates: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """Integrate m through the samples ``s`` (input held at ``self.U``).
+
+        ``updates`` (increasing sample indices, optional): an input update at each of
+        them to U = int k u there (etcla), so that ``s`` runs through several
+        inter-event blocks (engines that evaluate blocks ahead).
+        Returns (d, m, W, (g0, g1)): arrays at the samples, before any update there, and the
         parts of the forcing (see :meth:`forcing`) that :meth:`commit` keeps for the next block.
-        Within one block the robust branch is the one at the block's start;
-        callers feed one sample at a time when W may change sign.
+        The robust branch is the one at the start of ``s``: callers stop where W
+        changes sign. Evenly spaced samples (to 1e-9 relative) use the first
+        interval's weights throughout and one linear filter.
         """
         p = self.p
         c_eff = self._c_eff(self.W)
         a = p.eta + c_eff
-        d = self.U - s.ku
+        n = len(s)
+        if updates is None or not len(updates):
+            d = self.U - s.ku
+        else:
+            held = np.concatenate([[self.U], s.ku[updates]])
+            d = np.repeat(held, np.diff(np.concatenate([[0], updates + 1, [n]]))) - s.ku
         g0, g1 = self.forcing(s, d)
         g = g0 + c_eff * g1
-        times = np.concatenate([[self.t], s.t])
-        D = np.diff(times)
-        E = np.exp(-a * D)
-        phi1 = -np.expm1(-a * D) / a
-        phi2 = (D - phi1) / (a * D)
         g_before = np.concatenate([[self.g_prev[0] + c_eff * self.g_prev[1]], g[:-1]])
-        drive = (phi1 - phi2) * g_before + phi2 * g
-        if len(s) == 1:
-            m = np.array([E[0] * self.m + drive[0]])
-        elif np.allclose(D, D[0], rtol=1e-9, atol=0):
-            m, _ = lfilter([1.0], [1.0, -E[0]], drive, zi=[E[0] * self.m])
+        if updates is not None and len(updates):
+            after = updates[updates + 1 < n]  # g just after each update: d = 0 there
+            r0, r1 = self.forcing(Samples(*(getattr(s, f)[after] for f in ("t", "ku", "u1", "nu2", "nw2"))), 0.0)
+            g_before[after + 1] = r0 + c_eff * r1
+        D0 = float(s.t[0]) - self.t
+        D = np.diff(s.t)
+        uniform = n == 1 or bool(D.max() - D0 <= 1e-9 * abs(D0) and D0 - D.min() <= 1e-9 * abs(D0))
+        if uniform:
+            E, w0, w1 = self.interval_weights(a, D0)
+            drive = w0 * g_before + w1 * g
+            if n > 1:
+                m, _ = lfilter([1.0], [1.0, -E], drive, zi=[E * self.m])
+            else:
+                m = E * self.m + drive
         else:
-            m = np.empty(len(s))
+            E, w0, w1 = self.interval_weights(a, np.concatenate([[D0], D]))
+            drive = w0 * g_before + w1 * g
+            m = np.empty(n)
             prev = self.m
-            for i in range(len(s)):
+            for i in range(n):
                 prev = m[i] = E[i] * prev + drive[i]
         W = g1 - m
         return d, m, W, (g0, g1)
 
-    def commit(self, s: Samples, index: int, m, W, g, update: bool) -> None:
+    def commit(self, s: Samples, index: int, m: np.ndarray, W: np.ndarray, g: tuple[np.ndarray, np.ndarray],
+               update: bool) -> None:
         """Accept the block up to and including ``index``; ``update``: new input there."""
         self.t, self.m, self.W = float(s.t[index]), float(m[index]), float(W[index])
         if update:
             self.U = float(s.ku[index])
-            self.g_prev = tuple(float(v[0]) for v in self.forcing(s[index], np.zeros(1)))
+            self._restart(s.at(index))
         else:
             self.g_prev = (float(g[0][index]), float(g[1][index]))
+
+    def _restart(self, row: Samples) -> None:
+        """g just after an update at the one sample ``row`` (d = 0 there)."""
+        g0, g1 = self.forcing(row, 0.0)
+        self.g_prev = (float(g0), float(g1))
+
+    def apply_input(self, U: float, s: Samples) -> None:
+        """The input becomes ``U`` at the (committed) last sample ``s`` (length 1), whatever int k u is there.
+
+        An update of the ideal loop sets U = int k u (so d = 0 just after it); across a network the plant
+        applies an input when it arrives, so the input that acts from a sample on can be an older or a
+        newer one: the forcing just after the sample uses d = U - int k u there.
+        """
+        self.U = float(U)
+        g0, g1 = self.forcing(s, self.U - s.ku)
+        self.g_prev = (float(g0[0]), float(g1[0]))
+
+    def snapshot(self) -> State:
+        """The state after the last committed sample, for :meth:`restore` (re-integration after a late
+        acknowledgement)."""
+        return (self.t, self.m, self.W, self.U, self.g_prev)
+
+    def restore(self, snap: State) -> None:
+        self.t, self.m, self.W, self.U, self.g_prev = snap
 
 
 class PerformanceTracker:
@@ -182,24 +266,47 @@ class PerformanceTracker:
     to the sample and applies an input update there if ``update``.
     """
 
-    def __init__(self, design: TriggerDesign, c: float, robust: bool = False):
+    def __init__(self, design: TriggerDesign, c: float, robust: bool = False) -> None:
         self.state = PerformanceState(design, c, robust)
         self.samples = 0
         self.event_times: list[float] = []
 
-    def observe(self, s: Samples, update: bool) -> tuple[float, float, float]:
-        """One sample (length-1 ``s``); the first sample is always an update (t = 0). Returns (V, W, m)."""
+    def observe(self, s: Samples, update: bool = False, applied: float | None = None) -> tuple[float, float, float]:
+        """One sample (length-1 ``s``). Returns (V, W, m) there.
+
+        ``update``: an ideal update at this sample (U = int k u, d = 0), as the simulator has it; the first
+        sample is always one (t = 0). ``applied``: instead, the input the plant applied from this sample on
+        (a networked loop, see :mod:`pbetc_core.actuation`); the first sample then starts the barrier with
+        that input held.
+        """
         st = self.state
         if self.samples == 0:
             st.start(s)
-            update = True
+            update = applied is None
         else:
             _, m, W, g = st.advance(s)
-            st.commit(s, 0, m, W, g, update=update)
+            st.commit(s, 0, m, W, g, update=update and applied is None)
+        if applied is not None:
+            st.apply_input(applied, s)
         self.samples += 1
-        if update:
+        if update and applied is None:
             self.event_times.append(float(s.t[0]))
         return float(st.lyapunov(s.nw2[0], st.m)), float(st.W), float(st.m)
+
+    def restart(self) -> None:
+        """Start a new barrier at the next sample (a new trigger epoch judges its barrier from its own V0)."""
+        self.samples = 0
+
+    def resume(self, s: Samples, m: float, barrier: float, U: float) -> None:
+        """Join a running loop at sample ``s`` (length 1) from what its trigger reports there: m, the barrier
+        e^{-b* t} V0 (hhf) and the input held; later samples continue from this state."""
+        st = self.state
+        t = float(s.t[0])
+        st.t, st.m = t, float(m)
+        st.V0 = float(barrier) * float(np.exp(st.p.b_star * t))
+        st.W = float(st.residual(t, s.nw2[0], st.m))
+        st.apply_input(U, s)
+        self.samples += 1
 
     def observe_all(self, s: Samples, update: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Many samples at once; ``update[i]``: an input update at sample i. Returns V, W, m arrays.

@@ -1,27 +1,33 @@
 """Deterministic closed-loop simulation of the plant under one event trigger.
 
-Two engines give the same events (tested, and compared in scripts/bench_core.py):
-``plain`` steps the tridiagonal implicit-Euler solve sample by sample;
-``modal`` (default) propagates the same recursion exactly in its eigenbasis
-between events, a whole block of samples at once, dropping modes whose
-contribution is below rounding. The trigger objects are the same in both.
+Three engines give the same events (tested, and compared in scripts/bench_core.py):
+``plain`` steps the tridiagonal implicit-Euler solve sample by sample (the reference);
+``modal`` propagates the same recursion exactly in its eigenbasis between
+events, a block of samples at once, dropping modes whose contribution is below
+rounding; ``blocks`` (default, :mod:`pbetc_core.blocks`) evaluates whole
+inter-event blocks from closed forms with the input step's part tabulated.
+The trigger objects are the same in all three.
 """
 from __future__ import annotations
 
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable, TypedDict
 
 import numpy as np
 
+from .blocks import run_blocks
 from .lyapunov import ProfileFunctionals, Samples
 from .model import PlantModel
 from .scenario import Scenario
 from .triggers import BlockResult, EventTrigger
 from .validation import ParameterError
 
-__all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics"]
+__all__ = ["SimulationResult", "simulate", "INVARIANTS", "dwell_statistics", "ENGINES", "DEFAULT_ENGINE"]
+
+ENGINES = ("blocks", "modal", "plain")
+DEFAULT_ENGINE = "blocks"
 
 INVARIANTS = {
     "m_positive": "m(t) > 0 (Lemma 1, R3)",
@@ -31,7 +37,13 @@ INVARIANTS = {
 }
 
 
-def dwell_statistics(event_times) -> dict:
+class DwellStatistics(TypedDict):
+    avg_dwell_s: float
+    min_dwell_s: float
+    max_dwell_s: float
+
+
+def dwell_statistics(event_times: Any) -> DwellStatistics:
     """avg/min/max of the inter-event intervals (avg = mean interval, as Table 1); NaN below two events."""
     dw = np.diff(np.asarray(event_times, dtype=float))
     if not dw.size:
@@ -49,9 +61,9 @@ class SimulationResult:
     sensor_period: float
     event_times: np.ndarray
     inputs: np.ndarray
-    traces: dict = field(repr=False)
-    invariant_violations: list = field(default_factory=list)
-    invariant_violation_counts: dict = field(default_factory=dict)
+    traces: dict[str, np.ndarray] = field(repr=False)
+    invariant_violations: list[dict[str, Any]] = field(default_factory=list)
+    invariant_violation_counts: dict[str, int] = field(default_factory=dict)
     engine: str = "modal"
     wall_s: float = 0.0
 
@@ -77,7 +89,7 @@ class SimulationResult:
     def barrier_respected(self) -> bool:
         return self.invariant_violation_counts.get("barrier", 0) == 0
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         return {
             "strategy": self.strategy, "c": self.c, "robust": self.robust, "horizon_s": self.horizon_s,
             "dt": self.dt, "sensor_period": self.sensor_period, "engine": self.engine,
@@ -87,7 +99,7 @@ class SimulationResult:
             "invariant_violation_counts": self.invariant_violation_counts,
         }
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         out = self.summary()
         out["event_times"] = self.event_times.tolist()
         out["inputs"] = self.inputs.tolist()
@@ -96,60 +108,101 @@ class SimulationResult:
 
 
 class _Recorder:
-    """Decimated traces and the invariant checks, fed block by block."""
+    """Decimated traces and the invariant checks, fed block by block.
+
+    Blocks are buffered and checked together (every sample, vectorised) when the
+    buffer is full and at :meth:`flush`; counts are numbers of violating samples.
+    """
 
     MAX_LISTED = 20
+    FLUSH_SAMPLES = 1 << 16
+    FLUSH_BLOCKS = 512
 
-    def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float):
+    def __init__(self, trigger: EventTrigger, every: int, tolerance_dwell: float) -> None:
         self.trigger, self.every, self.tol_dwell = trigger, every, tolerance_dwell
-        self.rows = {k: [] for k in ("t", "norm_u", "V", "W", "m", "d2", "gamma", "barrier")}
-        self.violations: list = []
-        self.counts: dict = {}
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in ("t", "norm_u", "V", "W", "m", "d2", "gamma",
+                                                                   "barrier")}
+        self.violations: list[dict[str, Any]] = []
+        self.counts: dict[str, int] = {}
         self.seen = 0
+        self._pending: list[tuple[np.ndarray, ...]] = []
+        self._pending_samples = 0
+        self._dwell_checked = 1  # events[i] - events[i-1] checked for i below this
 
-    def violation(self, name, t, value):
-        self.counts[name] = self.counts.get(name, 0) + 1
-        if len(self.violations) < self.MAX_LISTED:
-            self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": float(t),
-                                    "value": float(value)})
+    def _violations(self, name: str, t: np.ndarray, values: np.ndarray,
+                    bad: np.ndarray) -> list[tuple[float, str, float]]:
+        if not bad.size:
+            return []
+        self.counts[name] = self.counts.get(name, 0) + int(bad.size)
+        first = bad[: self.MAX_LISTED]
+        return [(float(t[i]), name, float(values[i])) for i in first]
 
-    def block(self, s: Samples, res, event_index_in_block: int | None):
-        tr, st = self.trigger, self.trigger.state
+    def block(self, s: Samples, res: BlockResult, event_index_in_block: int | None = None) -> None:
+        """Record the ``res.consumed`` samples of ``s`` the trigger consumed, with its events
+        (``res.events``, else one at ``event_index_in_block``)."""
         k = res.consumed
-        t = s.t[:k]
-        m, W, gamma = res.m, res.W, res.gamma
-        scale = st.barrier(t)
-        bad = np.flatnonzero(~(m > 0))
-        if bad.size:
-            self.violation("m_positive", t[bad[0]], m[bad[0]])
-        check = np.ones(k, bool)
-        if event_index_in_block is not None and tr.family == "cetc":
-            check[event_index_in_block] = False  # CETC's event sample is where Gamma crossed
-        tol = 1e-9 * scale
-        bad = np.flatnonzero(check & (gamma > tol))
-        if bad.size:
-            self.violation("gamma_nonpositive", t[bad[0]], gamma[bad[0]])
-        if not tr.robust:
-            bad = np.flatnonzero(st.above_barrier(t, W))
-            if bad.size:
-                self.violation("barrier", t[bad[0]], W[bad[0]])
-        if res.event and len(tr.events) >= 2:
-            dwell = tr.events[-1][0] - tr.events[-2][0]
-            if dwell < tr.min_dwell_bound - self.tol_dwell:
-                self.violation("dwell", tr.events[-1][0], dwell)
-        idx = np.arange(self.seen, self.seen + k)
-        pick = np.flatnonzero(idx % self.every == 0)
-        if event_index_in_block is not None:
-            pick = np.union1d(pick, [event_index_in_block])
-        self.seen += k
-        if pick.size:
-            picked = {"t": t[pick], "norm_u": np.sqrt(s.nu2[pick]), "V": st.lyapunov(s.nw2[pick], m[pick]),
-                      "W": W[pick], "m": m[pick], "d2": res.d[pick] ** 2, "gamma": gamma[pick],
-                      "barrier": scale[pick]}
-            for key, values in picked.items():
-                self.rows[key].append(values)
+        if res.events is not None:
+            local = np.asarray(res.events, dtype=int)
+        else:
+            local = np.array([] if event_index_in_block is None else [event_index_in_block], dtype=int)
+        block = (s.t[:k], s.nu2[:k], s.nw2[:k], res.m, res.W, res.d, res.gamma, local)
+        if k >= self.FLUSH_SAMPLES // 16:  # large enough to check on its own
+            self.flush()
+            self._check([block])
+            return
+        self._pending.append(block)
+        self._pending_samples += k
+        if self._pending_samples >= self.FLUSH_SAMPLES or len(self._pending) >= self.FLUSH_BLOCKS:
+            self.flush()
 
-    def traces(self) -> dict:
+    def flush(self) -> None:
+        """Check and trace the buffered blocks: m > 0, Gamma <= 0, V <= barrier at every sample, dwell >= bound."""
+        if self._pending:
+            blocks, self._pending, self._pending_samples = self._pending, [], 0
+            self._check(blocks)
+        self._check_dwell()
+
+    def _check(self, blocks: list[tuple[np.ndarray, ...]]) -> None:
+        tr, st = self.trigger, self.trigger.state
+        if len(blocks) == 1:
+            t, nu2, nw2, m, W, d, gamma, events = blocks[0]
+        else:
+            t, nu2, nw2, m, W, d, gamma = (np.concatenate([b[i] for b in blocks]) for i in range(7))
+            offsets = np.cumsum([0] + [len(b[0]) for b in blocks[:-1]])
+            events = np.concatenate([b[7] + o for b, o in zip(blocks, offsets)])
+        scale = st.barrier(t)
+        found = self._violations("m_positive", t, m, np.flatnonzero(~(m > 0)))
+        above = gamma > 1e-9 * scale
+        if tr.family == "cetc":
+            above[events] = False  # CETC's event sample is where Gamma crossed
+        found += self._violations("gamma_nonpositive", t, gamma, np.flatnonzero(above))
+        if not tr.robust:
+            found += self._violations("barrier", t, W, np.flatnonzero(st.above_barrier(t, W)))
+        self._list(found)
+        pick = np.zeros(len(t), bool)
+        pick[(-self.seen) % self.every::self.every] = True
+        pick[events] = True
+        self.seen += len(t)
+        picked = {"t": t[pick], "norm_u": np.sqrt(nu2[pick]), "V": st.lyapunov(nw2[pick], m[pick]), "W": W[pick],
+                  "m": m[pick], "d2": d[pick] ** 2, "gamma": gamma[pick], "barrier": scale[pick]}
+        for key, values in picked.items():
+            self.rows[key].append(values)
+
+    def _check_dwell(self) -> None:
+        tr = self.trigger
+        times = np.array([e[0] for e in tr.events[self._dwell_checked - 1:]])
+        if times.size >= 2:
+            dwell = np.diff(times)
+            bad = np.flatnonzero(dwell < tr.min_dwell_bound - self.tol_dwell)
+            self._list(self._violations("dwell", times[1:], dwell, bad))
+            self._dwell_checked = len(tr.events)
+
+    def _list(self, found: list[tuple[float, str, float]]) -> None:
+        for t, name, value in sorted(found, key=lambda v: v[0])[: self.MAX_LISTED - len(self.violations)]:
+            self.violations.append({"invariant": name, "condition": INVARIANTS[name], "t": t, "value": value})
+
+    def traces(self) -> dict[str, np.ndarray]:
+        self.flush()
         return {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.rows.items()}
 
 
@@ -157,7 +210,7 @@ def simulate(
     scenario: Scenario,
     *,
     horizon: float = 500.0,
-    engine: str = "modal",
+    engine: str = DEFAULT_ENGINE,
     trace_dt: float = 0.05,
     progress: Callable[[float], None] | None = None,
 ) -> SimulationResult:
@@ -179,6 +232,7 @@ def simulate(
     trigger.start(s0)
     rec.block(s0, _first_result(trigger), 0)
     _ENGINES[engine](model, F, trigger, rec, u0, n_samples, scenario.stride, period, progress)
+    rec.flush()
     times = np.array([e[0] for e in trigger.events])
     inputs = np.array([e[1] for e in trigger.events])
     return SimulationResult(trigger.strategy.name, trigger.c, trigger.robust, float(horizon), scenario.dt,
@@ -195,7 +249,11 @@ def _first_result(trigger: EventTrigger) -> BlockResult:
     return BlockResult(1, True, d, m, W, st.gamma_continuous(d, m, W))
 
 
-def _run_plain(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+ProgressCallback = Callable[[float], None] | None
+
+
+def _run_plain(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: _Recorder, u0: np.ndarray,
+               n_samples: int, stride: int, period: float, progress: ProgressCallback) -> None:
     u = np.array(u0, dtype=float)
     U = trigger.U
     report = max(1, n_samples // 200)
@@ -210,7 +268,8 @@ def _run_plain(model, F, trigger, rec, u0, n_samples, stride, period, progress):
             progress(n / n_samples)
 
 
-def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
+def _run_modal(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: _Recorder, u0: np.ndarray,
+               n_samples: int, stride: int, period: float, progress: ProgressCallback) -> None:
     mp = model.modal()
     P = mp.from_modal  # u[first:] = P z
     first = mp.first
@@ -235,7 +294,7 @@ def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
             L = int(min(max(1, math.ceil(known / period - 1e-9) - n), n_samples - n))
         steps = stride * np.arange(1, L + 1)
         scale = np.linalg.norm(zs) + np.linalg.norm(e) + 1e-300
-        parts = [[], [], [], []]
+        parts: list[list[np.ndarray]] = [[], [], [], []]
         lo = 0
         while lo < L:  # geometric segments: fast modes die out, later segments keep fewer
             hi = min(L, max(2 * lo, lo + 1))
@@ -262,5 +321,6 @@ def _run_modal(model, F, trigger, rec, u0, n_samples, stride, period, progress):
             progress(n / n_samples)
 
 
-_ENGINES: dict[str, Callable[..., None]] = {"modal": _run_modal, "plain": _run_plain}
-"""The engines by name; both give the same events (tests/core/test_simulate.py, scripts/bench_core.py)."""
+_ENGINES: dict[str, Callable[..., None]] = {"blocks": run_blocks, "modal": _run_modal, "plain": _run_plain}
+"""The engines by name (:data:`ENGINES`); all give the same events (tests/core/test_fast_engine.py,
+tests/core/test_simulate.py, scripts/bench_core.py)."""

@@ -9,6 +9,7 @@ the regular trigger (Remark 5); ``robust`` uses max{0, W} (mgwd), (ggld).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,8 @@ class BlockResult:
     m: np.ndarray
     W: np.ndarray
     gamma: np.ndarray
+    events: list[int] | None = None
+    """Indices of every event in the consumed samples (several when blocks were evaluated ahead)."""
 
 
 class EventTrigger:
@@ -79,6 +82,10 @@ class EventTrigger:
         """When the next event is already known (self-triggered), else None."""
         return None
 
+    def expected_interval(self) -> float | None:
+        """A guess of the interval after the next event, for engines that evaluate blocks ahead (else None)."""
+        return None
+
     def start(self, s0: Samples) -> float:
         U = self.state.start(s0)
         self.events = [(self.state.t, U)]
@@ -92,27 +99,59 @@ class EventTrigger:
     def _on_event(self, s: Samples, index: int) -> None:
         """Hook run after an update at ``s[index]``."""
 
-    def process(self, s: Samples) -> BlockResult:
-        """Consume ``s`` up to and including its first event (or all of it)."""
+    def force(self, s: Samples) -> BlockResult:
+        """An update at the first sample of ``s`` whatever Gamma is there (the gap rules of
+        :mod:`pbetc_core.actuation`: a guarantee that lapsed in a gap is restored by an update)."""
         st = self.state
-        d, m, W, g = st.advance(s)
+        first = s[0]
+        d, m, W, g = st.advance(first)
         gamma = st.gamma_continuous(d, m, W)
+        st.commit(first, 0, m, W, g, update=True)
+        self.events.append((st.t, st.U))
+        self._on_event(first, 0)
+        return BlockResult(1, True, d, m, W, gamma)
+
+    def process(self, s: Samples, ends: Sequence[int] | None = None) -> BlockResult:
+        """Consume ``s`` up to and including its first event (or all of it).
+
+        ``ends`` (increasing, the last one len(s)), for engines that evaluate
+        blocks ahead: ``s`` runs through blocks s[ends[i-1]:ends[i]], each guessed to
+        end with an event whose update (U = int k u there) the next block was
+        computed under. Each block is decided as if fed on its own; consumption stops
+        after the first block that does not end with its first event, since the samples
+        after it were computed under a wrong input.
+        """
+        st = self.state
         n = len(s)
+        ends = [n] if ends is None else [int(e) for e in ends]
+        d, m, W, g = st.advance(s, np.asarray(ends[:-1]) - 1 if len(ends) > 1 else None)
+        gamma = st.gamma_continuous(d, m, W)
         if st.robust:
             # the max{0,W} branch of an interval is the one at its start: stop where it flips
             flips = np.flatnonzero((W < 0) != (st.W < 0))
             if flips.size:
                 n = int(flips[0]) + 1
-        mask = self._event_mask(s, d[:n], m[:n], W[:n], gamma[:n])
-        hits = np.flatnonzero(mask)
-        event = bool(hits.size)
-        last = int(hits[0]) if event else n - 1
-        st.commit(s, last, m, W, g, update=event)
-        if event:
+        events: list[int] = []
+        start = 0
+        for end in ends:
+            stop = min(end, n)
+            mask = self._event_mask(s.window(start, stop), d[start:stop], m[start:stop], W[start:stop],
+                                    gamma[start:stop])
+            first = int(np.argmax(mask))  # the first event sample, if any
+            if not mask[first]:
+                st.commit(s, stop - 1, m, W, g, update=False)
+                start = stop
+                break
+            last = start + first
+            st.commit(s, last, m, W, g, update=True)
             self.events.append((st.t, st.U))
             self._on_event(s, last)
-        k = last + 1
-        return BlockResult(k, event, d[:k], m[:k], W[:k], gamma[:k])
+            events.append(last)
+            start = last + 1
+            if start != end or end >= n:
+                break
+        return BlockResult(start, bool(events) and events[-1] == start - 1, d[:start], m[:start], W[:start],
+                           gamma[:start], events)
 
 
 class PerformanceBarrierCETC(EventTrigger):
@@ -141,10 +180,8 @@ class PerformanceBarrierPETC(EventTrigger):
         return self.design.h
 
     def gamma_periodic(self, d: np.ndarray, m: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """(tildeGqwrefa)."""
-        p, c = self.design, self.c
-        return ((p.a + p.gamma * p.rho) * math.exp(p.a * p.h) * d**2 - p.gamma * p.rho * d**2
-                - p.gamma * p.a * m - (p.a * c / p.rho) * math.exp(-c * p.h) * self.state.weight(W))
+        """(tildeGqwrefa) with the design's h."""
+        return self.state.gamma_ahead(d, m, W, self.design.h)
 
     def is_check_instant(self, t: np.ndarray) -> np.ndarray:
         """t = n h (petwq), to within 1e-6 h."""
@@ -153,7 +190,10 @@ class PerformanceBarrierPETC(EventTrigger):
 
     def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
                     gamma: np.ndarray) -> np.ndarray:
-        return self.is_check_instant(s.t[: len(d)]) & (self.gamma_periodic(d, m, W) > 0)
+        mask = self.is_check_instant(s.t[: len(d)])
+        checks = np.flatnonzero(mask)
+        mask[checks] = self.gamma_periodic(d[checks], m[checks], W[checks]) > 0
+        return mask
 
 
 class PerformanceBarrierSTC(EventTrigger):
@@ -170,6 +210,7 @@ class PerformanceBarrierSTC(EventTrigger):
     def __init__(self, design: TriggerDesign, c: float = 1.0, robust: bool = False) -> None:
         super().__init__(design, c, robust)
         self.scheduled = 0.0
+        self.interval: float | None = None
 
     def self_trigger_interval(self, nu2: float, m: float, W: float) -> float:
         """G^p = max{tau, tau_check} from (cvbsq), (aacbnm) with H = (aasder) ||u||^2."""
@@ -189,9 +230,14 @@ class PerformanceBarrierSTC(EventTrigger):
         """The scheduled time of the next event (``inf`` when none is needed)."""
         return self.scheduled
 
+    def expected_interval(self) -> float | None:
+        """The last scheduled interval (the schedule changes slowly; :meth:`process` checks every guess)."""
+        return self.interval
+
     def _on_event(self, s: Samples, index: int) -> None:
         base = self.state.t if len(self.events) == 1 else self.scheduled
-        self.scheduled = base + self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
+        self.interval = self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
+        self.scheduled = base + self.interval
 
     def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
                     gamma: np.ndarray) -> np.ndarray:

@@ -41,7 +41,8 @@ from .summaries import NodeOutcome, status_key
 if TYPE_CHECKING:
     from netlab import NetworkSpec
 
-__all__ = ["DemoSummary", "DEMO_KEYS", "StatusWatcher", "run_graph", "summarize", "print_summary", "demo"]
+__all__ = ["DemoSummary", "DEMO_KEYS", "FOXGLOVE_LAYOUT", "StatusWatcher", "run_graph", "live_fields", "summarize",
+           "print_summary", "demo"]
 
 
 class CrashReport(TypedDict):
@@ -99,11 +100,14 @@ class DemoBagSummary(DemoSummary, total=False):
     loop_network: dict[str, Any]  # with --hosts: inputs, delivery delays, open-loop time, barrier
 
 
+FOXGLOVE_LAYOUT = "docs/foxglove/pbetc_layout.json"
+"""The Foxglove layout shipped in the repository (same panels for the live view and a demo bag)."""
+
 DEMO_KEYS: tuple[str, ...] = tuple(sorted(DemoSummary.__required_keys__))
 """Keys every demo summary has."""
 
 # The demo runs its loop in the root namespace: these are the names its nodes and bag use.
-PROFILE, INPUT, CLOCK = (ms.resolved(t) for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK))
+PROFILE, INPUT, CLOCK = (t.resolved() for t in (ms.PROFILE, ms.BOUNDARY_INPUT, ms.CLOCK))
 
 
 class StatusWatcher:
@@ -148,7 +152,9 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
               real_time_factor: float, sensor_period: float | None = None, domain_id: int | None = None,
               progress: Callable[[float], None] | None = None, extra: dict[str, Any] | None = None,
               record: bool = False, compression: str = "zstd", profile_every: int = 1,
-              after_start: Callable[[Graph], None] | None = None,
+              after_start: Callable[[Graph], None] | None = None, viz: dict[str, Any] | None = None,
+              on_viz_ready: Callable[[dict[str, Any]], None] | None = None,
+              live: Callable[[float, dict[str, Any]], None] | None = None,
               network: NetworkSpec | None = None) -> dict[str, Any]:
     """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
     ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
@@ -157,7 +163,13 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     ``after_start(graph)`` runs once the plant's clock has started (fault studies use it). Only the
     plant's death aborts the run; a trigger, monitor or recorder that dies is left out of the waits
     and reported as crashed by :func:`summarize`.
-
+    ``viz``: parameters of a viz node (Foxglove server, :mod:`pbetc_ros.viz`), started first (so stopped
+    last) and awaited until it listens (``on_viz_ready(its status values)``) before any other node starts;
+    the plant does not wait for it. (Started between the recorder and the monitor, it delayed the trigger
+    by the ~2 s it takes to listen, and a recorder started that much earlier than the trigger missed the
+    t = 0 input in 4 of 6 runs: the start handshake does not cover trigger-recorder matching.) A viz node
+    that cannot listen raises ParameterError with its message.
+    ``live(fraction, fields)``: called while waiting for the horizon with :func:`live_fields`.
     ``network``: run every node on its emulated host of a network lab with these impairments
     (:class:`pbetc_ros.lab.LabLoop`; raises ``netlab.LabUnavailable`` before starting anything
     where no lab can run); the result then has ``network`` (spec, hosts, switch counters).
@@ -181,6 +193,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     wall_s = None
     try:
         peers = ["trigger", "monitor"]
+        if viz is not None:
+            _start_viz(graph, watcher, viz, on_viz_ready)  # first: see the docstring
         recorder = None
         if record:
             recorder = graph.start("recorder", **{"record.output": str(Path(out) / "bag"),
@@ -200,11 +214,15 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             after_start(graph)
         t0 = time.monotonic()
         wall = horizon / real_time_factor
+        first = (float(watcher.values("pbetc/plant").get("sim_time", 0.0)), t0)
 
         def finished() -> bool:
             v = watcher.values("pbetc/plant")
+            fraction = min(1.0, float(v.get("sim_time", 0.0)) / horizon)
             if progress:
-                progress(min(1.0, float(v.get("sim_time", 0.0)) / horizon))
+                progress(fraction)
+            if live:
+                live(fraction, live_fields(watcher, horizon, first))
             return bool(v.get("finished"))
 
         watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", (plant,))
@@ -220,7 +238,7 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
                 done = done and mv.get("processed", 0) + mv.get("lost_samples", 0) >= tv.get("samples", 0)
             if recorder is not None and recorder.alive():
                 rv = watcher.values("pbetc/recorder")
-                done = done and rv.get(status_key("received", ms.resolved(ms.PROFILE)), 0) >= sent
+                done = done and rv.get(status_key("received", ms.PROFILE.resolved()), 0) >= sent
             return done
 
         try:
@@ -245,6 +263,36 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     if loop is not None:
         result["network"] = loop.result()
     return result
+
+
+def _start_viz(graph: Graph, watcher: StatusWatcher, params: dict[str, Any],
+               on_ready: Callable[[dict[str, Any]], None] | None) -> None:
+    """Start the viz node and wait until it listens; its named error (exit code 2) becomes a ParameterError."""
+    node = graph.start("viz", **params)
+    try:
+        watcher.wait(lambda: watcher.values("pbetc/viz").get("port", 0) > 0, 60.0, "the viz node to listen", (node,))
+    except RuntimeError:
+        errors = [line for line in node.output().splitlines() if line.startswith("viz: error:")]
+        if node.proc.returncode == 2 and errors:
+            raise ParameterError(errors[-1].removeprefix("viz: error: ")) from None
+        raise
+    if on_ready is not None:
+        on_ready(watcher.values("pbetc/viz"))
+
+
+def live_fields(watcher: StatusWatcher, horizon: float, first: tuple[float, float]) -> dict[str, Any]:
+    """The demo's live line: simulation time / horizon, real-time factor achieved since ``first`` =
+    (simulation time, monotonic wall time), updates, V / barrier and lost samples, from the statuses."""
+    p, tv = watcher.values("pbetc/plant"), watcher.values("pbetc/trigger")
+    sim = float(p.get("sim_time", 0.0))
+    elapsed = time.monotonic() - first[1]
+    V, barrier = tv.get("V"), tv.get("barrier")
+    return {"t": f"{sim:.1f}/{horizon:g} s",
+            "rtf": f"{(sim - first[0]) / elapsed:.2f}" if elapsed > 0.5 and sim > first[0] else "-",
+            "updates": tv.get("updates", 0),
+            "V/barrier": f"{V / barrier:.3g}" if isinstance(V, float) and isinstance(barrier, float) and barrier
+            else "-",
+            "lost": tv.get("lost_samples", 0)}
 
 
 def _start_lab(out: Path, network: NetworkSpec, real_time_factor: float, record: bool) -> Any:
@@ -398,6 +446,11 @@ def print_summary(summary: DemoBagSummary, stream: IO[str] = sys.stdout) -> None
     w(f"  node exit codes        {s['exit_codes']}\n")
 
 
+def _announce_viz(values: dict[str, Any]) -> None:
+    print(f"pbetc demo: Foxglove live view on ws://{values.get('host', '127.0.0.1')}:{values['port']} "
+          f"(Foxglove: Open connection > Foxglove WebSocket; layout {FOXGLOVE_LAYOUT})", flush=True)
+
+
 def _announce_network(network: NetworkSpec, rtf: float) -> None:
     links = "; ".join(spec.format() for spec in network.links) or "every link ideal"
     print(f"pbetc demo: on emulated hosts (plant | controller: trigger | monitor: monitor, recorder), "
@@ -417,6 +470,9 @@ def demo_network(args: argparse.Namespace, params_file: str) -> NetworkSpec | No
         if links or seed is not None:
             raise ParameterError("--link and --seed configure the network lab: they need --hosts")
         return None
+    if getattr(args, "foxglove", False):
+        raise ParameterError("--foxglove with --hosts: the viz node would listen inside the lab's monitor host, "
+                             "which nothing outside the lab can reach; record the run and open the bag instead")
     from netlab import NetworkSpec
     from netlab.spec import parse_link
 
@@ -451,18 +507,20 @@ def demo(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
     if network is not None:
         _announce_network(network, args.real_time_factor)
-    progress = Progress()
+    progress = Progress(enabled=False if args.quiet else None)
+    viz = {"viz.port": args.foxglove_port} if args.foxglove else None
     run = run_graph(out, params_file, strategy=strategy.name, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                    progress=lambda f: progress(strategy.name, f), record=not args.no_record,
-                    compression=args.compression, profile_every=args.profile_every, network=network)
+                    live=lambda f, fields: progress(strategy.name, f, **fields), record=not args.no_record,
+                    compression=args.compression, profile_every=args.profile_every, viz=viz,
+                    on_viz_ready=_announce_viz, network=network)
     progress.done()
     summary = summarize(run, args.horizon)
     if args.compare_regular and strategy.performance:
         regular = strategy.regular().name
         run_r = run_graph(out / "regular", params_file, strategy=regular, c=0.0, horizon=args.horizon,
                           real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                          progress=lambda f: progress(regular, f), network=network)
+                          live=lambda f, fields: progress(regular, f, **fields), network=network)
         progress.done()
         reg = summarize(run_r, args.horizon)
         summary.update(regular_strategy=regular, regular_updates=reg["updates"],

@@ -54,8 +54,8 @@ PLACEMENT = {"plant": "plant", "trigger": "controller", "monitor": "monitor", "r
              "relay": "monitor"}
 """Host of each node kind; kinds not listed (e.g. a visualisation node) run on ``monitor``."""
 
-CATEGORIES = ("profile", "inputs", "acks", "status", "clock", "ros_graph", "discovery", "reliability", "headers",
-              "fastdds_statistics", "other")
+CATEGORIES = ("profile", "inputs", "acks", "status", "telemetry", "clock", "ros_graph", "discovery", "reliability",
+              "headers", "fastdds_statistics", "other")
 """What the bytes on a link carry, grouped from :mod:`netlab.rtps` classes (see ``category``)."""
 
 OPEN_LOOP_DEFINITION = ("simulation time during which the plant acted on an input older than the trigger's latest "
@@ -81,6 +81,8 @@ def category(cls: str) -> str:
             return "status"
         if topic is ms.CLOCK:
             return "clock"
+        if topic in ms.TELEMETRY_TOPICS:
+            return "telemetry"
         return "other" if name == "?" else "ros_graph"
     if cls.startswith("reliability:"):
         return "reliability"
@@ -279,8 +281,9 @@ class LabLoop:
             self.time_zero, self.time_zero_source = at, source
 
     def clock_started(self) -> None:
-        """The plant's clock runs: make sure the time zero is set (from /clock, else from the plant's
-        status: arrival wall time - sim_time / rtf, an upper bound), and snapshot the counters."""
+        """The plant's clock runs: make sure the time zero is set (from /clock; else the plant's status:
+        its ``clock_started_wall``, or arrival wall time - sim_time / rtf, an upper bound), and snapshot
+        the counters."""
         w = self.watcher_
         if self.time_zero is None and w is not None:
             with w._cond:
@@ -288,9 +291,13 @@ class LabLoop:
             if w.clock:
                 self._on_first_clock(*w.clock[0])
             else:
-                sim = float(w.values("pbetc/plant").get("sim_time", 0.0))
-                arrived = w.arrival.get("pbetc/plant", time.time())
-                self._set_time_zero(arrived - sim / self.rtf, "status")
+                plant = w.values("pbetc/plant")
+                if isinstance(plant.get("clock_started_wall"), float):
+                    self._set_time_zero(plant["clock_started_wall"], "plant status (clock_started_wall)")
+                else:
+                    sim = float(plant.get("sim_time", 0.0))
+                    arrived = w.arrival.get("pbetc/plant", time.time())
+                    self._set_time_zero(arrived - sim / self.rtf, "status")
         self.snapshots["start"] = self.lab.stats()
 
     def loop_finished(self) -> None:
@@ -395,7 +402,7 @@ def _send_walls(run: Mapping[str, Any]) -> tuple[dict[tuple[int, int], float], s
 
     out = {}
     try:
-        for msg in read_messages(bag, topics=[ms.resolved(ms.BOUNDARY_INPUT)]):
+        for msg in read_messages(bag, topics=[ms.BOUNDARY_INPUT.resolved()]):
             inp = ms.decode_boundary_input(decode(msg))
             out[inp.key] = min(out.get(inp.key, math.inf), msg.publish_time_ns / 1e9)
     except (BagError, ms.DecodeError):
@@ -458,6 +465,7 @@ def loop_network_metrics(run: Mapping[str, Any], bag_analysis: Mapping[str, Any]
         "inputs_delivered": len(first) if p else None,  # distinct (epoch, j) that reached the plant
         "inputs_applied": p.get("boundary_input_applied"), "inputs_stale": p.get("boundary_input_stale"),
         "inputs_repeated": p.get("boundary_input_repeated"), "inputs_missed": p.get("boundary_input_missed"),
+        "resends": t.get("resends"), "acknowledged": t.get("acknowledged"),
         "input_delivery_source": source,
         "input_delivery_wall_s": _quantiles(wall),
         "input_delivery_sim_s": _quantiles([w * rtf for w in wall]),
@@ -468,6 +476,9 @@ def loop_network_metrics(run: Mapping[str, Any], bag_analysis: Mapping[str, Any]
         "gaps_monitor": m.get("gaps"), "longest_gap_monitor_s": m.get("longest_gap_s"),
         "barrier_respected_monitor": m.get("barrier_respected"),
         "barrier_violations_monitor": m.get("barrier_violations"),
+        "worst_V_over_barrier_monitor": m.get("worst_V_over_barrier"),
+        "worst_V_over_barrier_monitor_t": m.get("worst_V_over_barrier_t"),
+        "open_loop_monitor_s": m.get("open_loop_s"),
         "barrier_respected_bag": None, "worst_V_over_barrier": None, "worst_V_over_barrier_t": None,
         "open_loop_definition": OPEN_LOOP_DEFINITION,
     }
@@ -511,7 +522,8 @@ def print_network_summary(summary: Mapping[str, Any], stream: IO[str] = sys.stdo
           f"{_f(link['delay_p50_s'], '9.3f', 1e3)} {_f(link['delay_p99_s'], '7.3f', 1e3)}  {causes}\n")
     window = next((x.get("window_s") for x in (net.get("links") or {}).values()), None)
     w(f"    bytes per second while the clock ran ({_f(window, '.1f')} s wall), by what they carry:\n")
-    short = {"profile": "profile", "inputs": "inputs", "acks": "acks", "status": "status", "clock": "clock",
+    short = {"profile": "profile", "inputs": "inputs", "acks": "acks", "status": "status", "telemetry": "telemetry",
+             "clock": "clock",
              "ros_graph": "ROS graph", "discovery": "discovery", "reliability": "HB/ACK", "headers": "headers",
              "fastdds_statistics": "FDDS stat", "other": "other"}
     w(f"    {'link':20s} " + " ".join(f"{short[c]:>10s}" for c in CATEGORIES) + f" {'total':>10s}\n")
@@ -521,8 +533,8 @@ def print_network_summary(summary: Mapping[str, Any], stream: IO[str] = sys.stdo
           + f" {_f(link['total_bytes_per_s'], '10.0f')}\n")
     if loop:
         d, s, a = loop["input_delivery_wall_s"], loop["input_delivery_sim_s"], loop["actuation_delay_sim_s"]
-        w(f"  inputs over the network  sent {loop['inputs_sent']}, delivered {loop['inputs_delivered']} (received "
-          f"{loop['inputs_received']} messages), applied "
+        w(f"  inputs over the network  sent {loop['inputs_sent']} (resends {loop['resends']}), delivered "
+          f"{loop['inputs_delivered']} (received {loop['inputs_received']} messages), applied "
           f"{loop['inputs_applied']} (stale {loop['inputs_stale']}, repeated {loop['inputs_repeated']}, missed "
           f"{loop['inputs_missed']})\n")
         w(f"  input delivery           trigger send -> plant arrival: wall p50 {_f(d['p50'], '.3f', 1e3)} ms, p99 "
@@ -535,11 +547,13 @@ def print_network_summary(summary: Mapping[str, Any], stream: IO[str] = sys.stdo
           f"monitor {loop['lost_samples_monitor']}\n")
         w(f"  open loop                {_f(loop['open_loop_s'], '.4f')} s (longest "
           f"{_f(loop['open_loop_longest_s'], '.4f')} s from t = {_f(loop['open_loop_longest_from_t'], '.3f')} s; "
-          f"inputs never applied {loop['inputs_never_applied']}): {OPEN_LOOP_DEFINITION}\n")
+          f"inputs never applied {loop['inputs_never_applied']}): {OPEN_LOOP_DEFINITION}; the monitor's own "
+          f"count (with time without a trigger): {_f(loop['open_loop_monitor_s'], '.4f')} s\n")
         w(f"  barrier                  monitor: respected {loop['barrier_respected_monitor']} "
           f"({loop['barrier_violations_monitor']} violations); bag: respected {loop['barrier_respected_bag']}, "
           f"worst V/barrier {_f(loop['worst_V_over_barrier'], '.4f')} at t = "
-          f"{_f(loop['worst_V_over_barrier_t'], '.3f')} s\n")
+          f"{_f(loop['worst_V_over_barrier_t'], '.3f')} s (monitor: {_f(loop['worst_V_over_barrier_monitor'], '.4f')}"
+          f" at t = {_f(loop['worst_V_over_barrier_monitor_t'], '.3f')} s)\n")
 
 
 def require_lab() -> None:

@@ -15,8 +15,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypedDict
 
-__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "NodeOutcome", "status_key",
-           "status_values", "read_summary", "SendRecord"]
+__all__ = ["PlantSummary", "TriggerSummary", "MonitorSummary", "RecorderSummary", "VizSummary", "NodeOutcome",
+           "status_key", "status_values", "read_summary"]
 
 
 class InputRecord(TypedDict):
@@ -30,20 +30,6 @@ class InputRecord(TypedDict):
     received_wall: float  # time.time() at arrival (one clock for every process on this machine)
     applied_t: float | None  # simulation time it took effect
     outcome: str
-
-
-class SendRecord(TypedDict):
-    """One boundary input as the trigger published it (the trigger's ``sends`` list, issue 9; the
-    network summary, ``pbetc_ros.lab.loop_network_metrics``, takes the send wall times from it when it
-    is there, else from the bag's DDS source timestamps): ``resend`` marks a repeat of an input
-    already sent."""
-
-    epoch: int
-    j: int
-    t_j: float
-    U: float
-    sent_wall: float  # time.time() just before publishing (one clock for every process on this machine)
-    resend: bool
 
 
 class PlantSummary(TypedDict):
@@ -61,10 +47,10 @@ class PlantSummary(TypedDict):
     boundary_input_repeated: int
     boundary_input_missed: int
     boundary_input_rejected: dict[str, int]
-    held_epoch: int | None
-    held_j: int | None
+    held_epoch: int  # the input the plant holds: (0, 0) is the zero input it starts with
+    held_j: int
     held_U: float
-    held_since_t: float | None
+    held_since_t: float
     actuation_delay_p50_s: float | None
     actuation_delay_p99_s: float | None
     actuation_delay_max_s: float | None
@@ -72,6 +58,22 @@ class PlantSummary(TypedDict):
     sim_time: float
     input_times: list[float]
     inputs: list[InputRecord]
+    clock_started_wall: float | None
+
+
+class SendRecord(TypedDict):
+    """One update as the trigger sent it: when (wall), how often it was resent, when it was acknowledged
+    (wall) and the simulation time the plant applied it; ``forced``: decided by a gap rule."""
+
+    epoch: int
+    j: int
+    t_j: float
+    U: float
+    sent_wall: float
+    resends: int
+    forced: bool
+    acked_wall: float | None
+    applied_t: float | None
 
 
 class TriggerSummary(TypedDict):
@@ -80,16 +82,31 @@ class TriggerSummary(TypedDict):
     strategy: str
     c: float
     sensor_period: float
+    epoch: int
+    loop_start_t: float | None  # the sample its barrier started at (a restarted plant starts a new loop)
+    last_j: int | None  # the last event index decided in this epoch
     profile_publishers: int
     samples: int
     lost_samples: int
+    gaps: int
+    longest_gap_s: float
     first_sample_t: float | None
     last_sample_t: float | None
     rejected: int
     rejected_by_reason: dict[str, int]
     updates: int
-    boundary_input_sent: int
-    t: float  # simulation time of the last sample (-1 before the first)
+    boundary_input_sent: int  # distinct inputs (resends not counted)
+    resends: int
+    pending: int  # 1 while an update is in flight (decided, not yet acknowledged)
+    acknowledged: int
+    forced_events: int
+    gaps_covered: int
+    late_updates: int
+    rewinds: int
+    plant_restarts: int
+    superseded_by: int | None
+    plant_silent_s: float | None
+    t: float  # the last sample whose V, W, m no acknowledgement can still change (-1 before the first)
     V: float | None
     W: float | None
     m: float | None
@@ -99,6 +116,17 @@ class TriggerSummary(TypedDict):
     max_dwell_s: float | None
     event_times: list[float]
     inputs: list[float]
+    sends: list[SendRecord]
+
+
+class ActuationRecord(TypedDict):
+    """One update as the monitor saw it: decided at t_j, applied by the plant at applied_t (simulation time)."""
+
+    epoch: int
+    j: int
+    t_j: float
+    applied_t: float | None
+    delay_s: float | None
 
 
 class MonitorSummary(TypedDict):
@@ -107,23 +135,40 @@ class MonitorSummary(TypedDict):
     processed: int
     pending: int
     lost_samples: int
+    gaps: int
+    longest_gap_s: float
     rejected: int
     updates: int
     boundary_input_received: int
+    acknowledged: int
+    epochs: int
     V: float | None
     W: float | None
     t: float
     avg_dwell_s: float | None
     min_dwell_s: float | None
     max_dwell_s: float | None
+    actuation_delay_p50_s: float | None
+    actuation_delay_p99_s: float | None
+    actuation_delay_max_s: float | None
+    open_loop_s: float  # plant on an input older than the latest decision, plus time without a trigger
+    trigger_outages: int
+    trigger_outage_s: float
     barrier_violations: int
     barrier_respected: bool
+    m_nonpositive: int  # samples where m <= 0 (R3 of Theorem exv fails there)
+    barrier_violations_by_epoch: dict[str, int]
+    worst_V_over_barrier: float | None
+    worst_V_over_barrier_t: float | None
+    seeded_from_trigger: bool
     crosscheck_compared: int
     crosscheck_max_rel_V: float
     crosscheck_max_rel_W: float
-    max_input_difference: float
     profile_publishers: int
+    telemetry_rate_hz: float  # of the pbetc/telemetry/* series, Hz of simulation time (0: off)
+    telemetry_sent: dict[str, int]  # by fully qualified topic name
     event_times: list[float]
+    actuation: list[ActuationRecord]
 
 
 class RecorderSummary(TypedDict):
@@ -136,6 +181,19 @@ class RecorderSummary(TypedDict):
     bytes: dict[str, int]
     profile_every: int
     written_total: int
+
+
+class VizSummary(TypedDict):
+    node: str
+    cpu_s: float
+    host: str
+    port: int  # the port listened on (the actual one when viz.port is 0)
+    channels: list[str]
+    forwarded: dict[str, int]  # messages logged to the Foxglove channel, per topic
+    dropped: dict[str, int]  # profile curves over viz.profile_max_rate, unstamped messages
+    subscriptions: int  # client subscriptions now
+    subscribed_total: int
+    sim_time: float  # simulation time of the latest forwarded message
 
 
 class NodeOutcome(TypedDict):

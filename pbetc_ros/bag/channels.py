@@ -36,7 +36,7 @@ class ChannelSpec:
     @classmethod
     def from_topic(cls, topic: ms.Topic, namespace: str = "/") -> ChannelSpec:
         """The channel of ``topic`` as a node in ``namespace`` resolves it (rosbag2 records full names)."""
-        return cls(ms.resolved(topic, namespace), topic.type_name, topic.schema_text(), topic.offered_qos_yaml(),
+        return cls(topic.resolved(namespace), topic.type_name, topic.schema_text(), topic.offered_qos_yaml(),
                    topic.offered_qos_yaml(names=True), type_hash(topic.type_name) or "")
 
     @classmethod

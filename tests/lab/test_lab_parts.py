@@ -66,6 +66,7 @@ def test_byte_categories():
     assert category("data:rt/line_a/pbetc/profile") == "profile"  # a namespaced loop
     assert category("data:rt/pbetc/boundary_input") == "inputs" and category("data:rt/pbetc/applied_input") == "acks"
     assert category("data:rt/diagnostics") == "status" and category("data:rt/clock") == "clock"
+    assert category("data:rt/pbetc/telemetry/lyapunov") == "telemetry"
     assert category("data:ros_discovery_info") == "ros_graph" and category("data:rt/rosout") == "ros_graph"
     assert category("data:?") == "other" and category("reliability:rt/pbetc/profile") == "reliability"
     assert category("discovery") == "discovery" and category("vendor") == "fastdds_statistics"

@@ -9,7 +9,7 @@ import yaml
 import msg_schemas as ms
 
 ROS_MODULES = ("rclpy", "rosidl", "builtin_interfaces", "std_msgs", "sensor_msgs",
-               "geometry_msgs", "rosgraph_msgs", "diagnostic_msgs")
+               "geometry_msgs", "rosgraph_msgs", "diagnostic_msgs", "visualization_msgs")
 
 
 def test_import_does_not_pull_ros():
@@ -30,7 +30,8 @@ def test_contract_constants():
     assert ms.BOUNDARY_INPUT.qos == ms.APPLIED_INPUT.qos == ms.Qos("reliable", "keep_last", 1, "transient_local")
     assert ms.CLOCK.name == "/clock" and ms.CLOCK.qos == ms.Qos("best_effort", "keep_last", 1, "volatile")
     assert ms.DIAGNOSTICS.qos == ms.Qos("reliable", "keep_last", 10, "volatile")
-    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.APPLIED_INPUT, ms.CLOCK, ms.DIAGNOSTICS)
+    assert ms.ALL_TOPICS == (ms.PROFILE, ms.BOUNDARY_INPUT, ms.APPLIED_INPUT, ms.CLOCK,
+                             ms.DIAGNOSTICS) + ms.TELEMETRY_TOPICS
     with pytest.raises(AttributeError):
         ms.PROFILE.name = "/x"
     with pytest.raises(ValueError):
@@ -90,9 +91,11 @@ def test_offered_qos_yaml_exact_text():
 
 
 def test_pbetc_topics_are_relative_so_namespaces_work():
-    assert [t.name.startswith("/") for t in ms.ALL_TOPICS] == [False, False, False, True, True]
-    assert ms.resolved(ms.PROFILE) == "/pbetc/profile" and ms.resolved(ms.PROFILE, "/line_a") == "/line_a/pbetc/profile"
-    assert ms.resolved(ms.CLOCK, "/line_a") == "/clock"
+    assert [t.name.startswith("/") for t in ms.ALL_TOPICS] == [False, False, False, True, True, False, False, False,
+                                                               False]
+    assert ms.PROFILE.resolved() == "/pbetc/profile"
+    assert ms.PROFILE.resolved("/line_a") == "/line_a/pbetc/profile"
+    assert ms.CLOCK.resolved("/line_a") == "/clock"
     assert ms.topic_of("/line_b/pbetc/applied_input") is ms.APPLIED_INPUT
     assert ms.topic_of("/pbetc/profile") is ms.PROFILE
     assert ms.topic_of("/diagnostics") is ms.DIAGNOSTICS and ms.topic_of("/other") is None
