@@ -21,8 +21,12 @@ from pbetc_core.validation import ParameterError
 
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, bag_info, decode, read_messages
 
-__all__ = ["BagAnalysis", "TopicStats", "TelemetryAnalysis", "analyze_bag", "plot_analysis", "print_analysis"]
+__all__ = ["BagAnalysis", "TopicStats", "TelemetryAnalysis", "analyze_bag", "plot_analysis", "print_analysis",
+           "NETWORK_KEY"]
 _TRACE_POINTS = 5000
+NETWORK_KEY = "pbetc/network"
+"""custom_data key of a bag recorded in the network lab: the impairment spec, seed, hosts and real-time
+factor as JSON (``pbetc_ros.lab.LabLoop.recorder_params``)."""
 
 
 class TopicStats(TypedDict):
@@ -51,6 +55,8 @@ class BagAnalysis(TypedDict, total=False):
     barrier_respected: bool | None
     barrier_note: str | None
     max_V_over_barrier: float | None
+    max_V_over_barrier_t: float | None  # simulation time of the worst ratio
+    network: dict[str, Any] | None  # the lab's spec and seed (custom_data NETWORK_KEY), None off the lab
     profile_gaps: int
     epochs: int  # trigger epochs seen (a networked bag: V and W recomputed with the applied inputs)
     resends: int  # boundary-input messages that repeated an update already recorded
@@ -160,6 +166,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
         "resends": resends,
         "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,
+        "network": _network(custom),
     }
     idx = _decimate(len(p_t))
     traces: dict[str, Any] = {"t": p_t[idx].tolist(), "norm_u": norm_u[idx].tolist(),
@@ -194,7 +201,10 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
             telemetry.compare(p_ns, V)
             result["barrier_respected"] = not violated
-            result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
+            ratio = V[1:] / barrier[1:]
+            worst = int(np.argmax(ratio)) + 1 if len(V) > 1 else None
+            result["max_V_over_barrier"] = float(V[worst] / barrier[worst]) if worst is not None else None
+            result["max_V_over_barrier_t"] = float(p_t[worst]) if worst is not None else None
             unmatched = len(updates - set(p_ns.tolist()))
             if strategy.robust:
                 reason = "robust variant: W < 0 is allowed, barrier_respected is informational"
@@ -292,6 +302,19 @@ def _recompute_networked(tracker: PerformanceTracker, S: Samples, p_ns: np.ndarr
     return V, W
 
 
+def _network(custom: dict[str, str]) -> dict[str, Any] | None:
+    import json
+
+    text = custom.get(NETWORK_KEY)
+    if not text:
+        return None
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {"unreadable": text}
+    return doc if isinstance(doc, dict) else {"unreadable": text}
+
+
 def print_analysis(result: BagAnalysis, bag: str) -> None:
     """The analysis as ``pbetc analyze`` prints it."""
     def num(key: str, fmt: str) -> str:
@@ -311,6 +334,13 @@ def print_analysis(result: BagAnalysis, bag: str) -> None:
     held = result.get("barrier_respected")
     print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
           + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+    if result.get("max_V_over_barrier") is not None:
+        print(f"  worst V/barrier {num('max_V_over_barrier', '.6f')} at t = {num('max_V_over_barrier_t', '.3f')} s")
+    net = result.get("network")
+    if net is not None:
+        links = "; ".join(net.get("links") or []) or "all ideal"
+        print(f"  recorded in the network lab: seed {net.get('seed')}, links {links}, real-time factor "
+              f"{net.get('real_time_factor')}, hosts {net.get('hosts')}")
     tel = result.get("telemetry")
     if tel and tel["topics"]:
         rates = ", ".join(f"{k} {tel['counts'][k]} at {r:.2f} Hz" if isinstance(r := tel["rate_hz"][k], float)
