@@ -36,7 +36,8 @@ def applied(plant):
 def test_ideal_lab_loop_matches_one_host_and_its_traffic_crosses_the_links(tmp_path, domain_id, no_leftovers):
     horizon = 30.0
     run = lab_run(tmp_path / "lab", domain_id, no_leftovers, NetworkSpec(), horizon, record=True)
-    one_host = run_graph(tmp_path / "host", PAPER, strategy="p-petc", c=1.0, horizon=horizon, real_time_factor=10.0,
+    # the same loop on one host (loopback DDS) at the same real-time factor: the network is the only difference
+    one_host = run_graph(tmp_path / "host", PAPER, strategy="p-petc", c=1.0, horizon=horizon, real_time_factor=1.0,
                          sensor_period=PERIOD, domain_id=domain_id + 1)
     plant, trig, mon = run["plant"], run["trigger"], run["monitor"]
     assert run["codes"] == {"recorder": 0, "monitor": 0, "trigger": 0, "plant": 0}, run["codes"]
