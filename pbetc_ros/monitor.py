@@ -94,7 +94,8 @@ class MonitorNode(PbetcNode):
         self.warn_barrier = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
-        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
+        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile,
+                                 self.profile_topic.qos_profile())
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
                                  ms.BOUNDARY_INPUT.qos_profile())
         self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
@@ -156,7 +157,10 @@ class MonitorNode(PbetcNode):
             v = plant["values"]
             key = (v.get("held_epoch"), v.get("held_j"))
             if "sim_time" in v and (key in self.applied or "held_epoch" not in v):
-                self.confirmed_t = max(self.confirmed_t, float(v["sim_time"]))  # every application up to it known
+                # an input arriving after this status is applied at sim_time too (the plant's next step): only
+                # the samples before it are confirmed, unless the plant has finished
+                t_p = float(v["sim_time"])
+                self.confirmed_t = max(self.confirmed_t, t_p if v.get("finished") else t_p - 0.5 * self.period)
         trig = statuses.get(self.trigger_status)
         if trig is not None:
             self.trigger_seen_wall = time.monotonic()

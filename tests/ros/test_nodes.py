@@ -20,6 +20,7 @@ from pbetc_ros.launch import Graph
     ("plant", {"plant.q": 1.0}, "Assumption 1"),
     ("plant", {"plant.lambda": "__import__('os')"}, "function not allowed"),
     ("plant", {"loop.sensor_period": 0.0015}, "multiple of plant.dt"),
+    ("trigger", {"loop.profile_qos": "sometimes"}, "loop.profile_qos in ['best_effort', 'reliable']"),
 ])
 def test_bad_parameters_exit_nonzero_naming_the_condition(tmp_path, domain_id, node, params, needle):
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id) as graph:
@@ -137,7 +138,7 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
         diag.publish(ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {
             "t": t_end, "epoch": epoch, "loop_start_t": 0.0, "last_j": 0}, t_end))
         diag.publish(ms.encode_status("pbetc/plant", ms.LEVEL_OK, "fake", {
-            "sim_time": t_end, "held_epoch": epoch, "held_j": 0}, t_end))
+            "sim_time": t_end, "held_epoch": epoch, "held_j": 0, "finished": True}, t_end))  # nothing more to apply
         _wait_status(watcher, "pbetc/monitor", lambda v: v.get("processed", 0) >= n, 30,
                      "the monitor to process every sample", [monitor])
     finally:
