@@ -6,7 +6,7 @@ ROS-specific is imported lazily by the functions that need it.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from .codec import (
@@ -147,6 +147,20 @@ class Topic:
 PROFILE = Topic(
     "pbetc/profile", "sensor_msgs/msg/Image", Qos("reliable", "keep_last", 1000, "volatile")
 )
+# The sensor stream's reliability is a loop setting (``loop.profile_qos``, the same on every node):
+# RELIABLE (the default) repairs every lost sample by retransmission, at the cost of delay and resent
+# bytes under loss and jitter; BEST_EFFORT keeps only the newest sample (KEEP_LAST 1): a lost sample is
+# a gap, handled by the trigger's gap rules (pbetc_core.actuation).
+PROFILE_QOS = {"reliable": PROFILE.qos, "best_effort": Qos("best_effort", "keep_last", 1, "volatile")}
+
+
+def profile_topic(reliability: str = "reliable") -> Topic:
+    """The profile topic with the sensor-stream reliability of :data:`PROFILE_QOS`."""
+    if reliability not in PROFILE_QOS:
+        raise ValueError(f"violated: loop.profile_qos in {sorted(PROFILE_QOS)} (got {reliability!r})")
+    return replace(PROFILE, qos=PROFILE_QOS[reliability])
+
+
 # Latched (TRANSIENT_LOCAL, depth 1): a plant, monitor or recorder that starts or restarts gets the
 # input that is acting at once; only the newest input matters, older ones would be stale.
 BOUNDARY_INPUT = Topic(
@@ -199,12 +213,14 @@ def peer_status_name(namespace: str, node_name: str) -> str:
     return status_name(f"{ns}/{node_name}")
 
 __all__ = [
+    "profile_topic",
     "ALL_TOPICS",
     "APPLIED_INPUT",
     "BOUNDARY_FRAME",
     "BOUNDARY_INPUT",
     "BoundaryInput",
     "MAX_EXACT_INTEGER",
+    "PROFILE_QOS",
     "CLOCK",
     "CURVE_FRAME",
     "DIAGNOSTICS",

@@ -12,6 +12,7 @@ from rclpy.node import Node
 import msg_schemas as ms
 from pbetc_core.output import write_json
 from pbetc_core.scenario import Scenario
+from pbetc_core.validation import ParameterError
 
 from .common import CpuMeter, declare, declare_parameters
 from .summaries import status_values
@@ -31,6 +32,13 @@ class PbetcNode(Node):
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
                                                 ms.DIAGNOSTICS.qos_profile())
         self.create_timer(self.loop["telemetry_period"], self.publish_status)
+        reliability = str(self.param(
+            "loop.profile_qos", "reliable", "reliability of the sensor stream pbetc/profile, the same on every "
+            "node: reliable (lost samples retransmitted) or best_effort (KEEP_LAST 1, a lost sample is a gap)"))
+        try:
+            self.profile_topic = ms.profile_topic(reliability)
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
 
     def param(self, name: str, default: Any, description: str) -> Any:
         """Declare one more read-only parameter of this node (:func:`pbetc_ros.common.declare`)."""

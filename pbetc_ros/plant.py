@@ -74,7 +74,8 @@ class PlantNode(PbetcNode):
         self.peer_names = {self.peer_status(p) for p in self.peers}
         self.checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
-        self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+        self.profile_pub = self.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name,
+                                                  self.profile_topic.qos_profile())
         self.clock_pub = self.create_publisher(ms.CLOCK.msg_class(), ms.CLOCK.name, ms.CLOCK.qos_profile())
         self.applied_pub = self.create_publisher(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name,
                                                  ms.APPLIED_INPUT.qos_profile())

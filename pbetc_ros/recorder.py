@@ -55,7 +55,8 @@ class RecorderNode(PbetcNode):
         if network:
             custom[NETWORK_KEY] = network
         try:
-            self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in topics],
+            offered = [self.profile_topic if t == ms.PROFILE else t for t in topics]  # loop.profile_qos
+            self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in offered],
                                     compression=compression, custom_data=custom)
         except BagError as exc:
             raise ParameterError(f"record.output / record.compression: {exc}") from None
@@ -64,7 +65,7 @@ class RecorderNode(PbetcNode):
         self.taker = rclpy.create_node(f"{self.get_name()}_take", context=self.context)
         self.subscriptions_to_take = []
         for topic in topics:
-            qos = topic.qos_profile()
+            qos = (self.profile_topic if topic == ms.PROFILE else topic).qos_profile()  # loop.profile_qos
             qos.depth = max(qos.depth, 1000)  # same policies as offered, a deep queue so bursts are not overwritten
             sub = self.taker.create_subscription(topic.msg_class(), topic.name, lambda msg: None, qos, raw=True)
             self.subscriptions_to_take.append((self.resolved(topic), sub))

@@ -67,7 +67,8 @@ class TriggerNode(PbetcNode):
         self.stream = ProfileStream(self.design.plant.grid.nodes, self.period, self.warn)
         self.input_pub = self.create_publisher(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
                                                ms.BOUNDARY_INPUT.qos_profile())
-        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile, ms.PROFILE.qos_profile())
+        self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile,
+                                 self.profile_topic.qos_profile())
         self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
                                  ms.APPLIED_INPUT.qos_profile())
         self.create_timer(min(self.resend_timeout / 4, 0.05), self.check_resend)
