@@ -109,3 +109,34 @@ def test_stc_counts_a_late_update_when_its_scheduled_sample_is_missing():
     late = closed_loop("p-stc", 0.01, 2.0, 0, 0, drop={n1, n1 + 1})[0]
     assert late.gap_stats.late_updates == 1 and late.gap_stats.forced_events == 0
     assert late.trigger.events[1][0] == pytest.approx(t1 + 2 * DT)
+
+
+@pytest.mark.parametrize("strategy, c, period", [("p-cetc", 1.0, 0.001), ("p-petc", 1.0, 0.01), ("r-cetc", 0.0, 0.001)])
+def test_simulate_actuated_without_lag_is_the_paper_loop(strategy, c, period):
+    """Lag 0: every update acts at its event, so the networked loop is the simulator's."""
+    from pbetc_core.networked import simulate_actuated
+    from pbetc_core.simulate import simulate
+
+    sc = paper_scenario(strategy, c, sensor_period=period)
+    ref, run = simulate(sc, horizon=20.0), simulate_actuated(sc, 20.0)
+    assert run.updates == ref.updates
+    np.testing.assert_allclose(run.event_times, ref.event_times, atol=1e-9)
+    assert run.applied_times == pytest.approx(run.event_times, abs=1e-12)
+    assert run.m_min > 0 and run.worst_V_over_barrier <= 1.0
+
+
+def test_simulate_actuated_lag_drains_m_and_lands_on_sample_instants():
+    from pbetc_core.networked import simulate_actuated
+    from pbetc_core.validation import ParameterError
+
+    sc = paper_scenario("p-petc", 1.0, sensor_period=0.01)
+    ideal, late = simulate_actuated(sc, 30.0), simulate_actuated(sc, 30.0, lag=0.05)
+    assert late.m_min < ideal.m_min  # the -rho d^2 term of (ggl) while the plant holds the old input
+    lags = np.array(late.applied_times[1:]) - np.array(late.event_times[1:len(late.applied_times)])
+    assert np.allclose(lags, 0.05, atol=1e-9)  # 50 ms = 5 check periods: on the sample grid
+    odd = simulate_actuated(sc, 30.0, lag=lambda j: 0.013)  # rounded up to the next sample instant
+    assert np.allclose(np.array(odd.applied_times[1:]) - np.array(odd.event_times[1:len(odd.applied_times)]), 0.02)
+    with pytest.raises(ParameterError, match="lag"):
+        simulate_actuated(sc, 5.0, lag=-0.01)
+    with pytest.raises(ParameterError, match="lag"):
+        simulate_actuated(sc, 10.0, lag=lambda j: float("nan"))  # checked at the first update after U_0

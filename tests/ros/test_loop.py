@@ -3,13 +3,23 @@ import numpy as np
 import pytest
 
 from pbetc_core import load_config, simulate
+from pbetc_core.networked import simulate_actuated
 from pbetc_ros import PAPER_EXAMPLE_YAML
 from pbetc_ros.demo import run_graph, summarize
 
 
-def simulate_like(strategy, c, horizon, sensor_period):
+def simulate_like(strategy, c, horizon, sensor_period, plant=None):
+    """The in-process reference of a ROS run. With the plant's summary: the loop offline with each update
+    acting as late as it did on the plant (``pbetc_core.networked``: the trigger integrates m with the input
+    the plant holds, so the actuation delay is part of the like-for-like comparison); without: the paper's
+    loop (every update at its event)."""
     cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": c})
-    return simulate(cfg.scenario(sensor_period=sensor_period), horizon=horizon)
+    scenario = cfg.scenario(sensor_period=sensor_period)
+    if plant is None:
+        return simulate(scenario, horizon=horizon)
+    lags = {r["j"]: r["applied_t"] - r["t_j"] for r in plant["inputs"] if r["outcome"] == "applied"}
+    typical = float(np.median(list(lags.values()))) if lags else 0.0
+    return simulate_actuated(scenario, horizon, lag=lambda j: max(0.0, lags.get(j, typical)))
 
 
 @pytest.mark.parametrize("strategy, horizon, rtf, period", [
@@ -37,8 +47,10 @@ def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, perio
     assert np.allclose(np.round(np.array(trig["event_times"]) / period) * period, trig["event_times"])
 
     # like for like with the in-process simulator at the same sensor period
-    ref = simulate_like(strategy, 1.0, horizon, period)
+    ref = simulate_like(strategy, 1.0, horizon, period, plant)
     assert abs(trig["updates"] - ref.updates) <= max(2, 0.1 * ref.updates), (trig["updates"], ref.updates)
+    n = min(len(ref.event_times), len(trig["event_times"]), 3)  # the first events: same decisions, same times
+    np.testing.assert_allclose(trig["event_times"][:n], ref.event_times[:n], atol=period / 2)
 
     # the monitor's independent V/W agree with the trigger's, and the barrier holds
     assert mon["updates"] == trig["updates"] and mon["processed"] == expected

@@ -72,7 +72,7 @@ def test_analysis_matches_trigger_monitor_and_simulate(recorded):
     assert result["topics"]["/pbetc/profile"]["count"] == recorded["plant"]["profile_messages_sent"]
     assert result["topics"]["/pbetc/profile"]["rate_hz"] == pytest.approx(1000.0, rel=0.01)
     assert result["barrier_respected"] is True
-    ref = simulate_like("p-cetc", 1.0, HORIZON, 0.001)
+    ref = simulate_like("p-cetc", 1.0, HORIZON, 0.001, recorded["plant"])
     assert abs(result["updates"] - ref.updates) <= max(2, 0.1 * ref.updates)
     summary = summarize(recorded, HORIZON)
     assert summary["source"] == "bag" and summary["updates"] == result["updates"]
