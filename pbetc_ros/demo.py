@@ -50,6 +50,20 @@ class CrashReport(TypedDict):
     log_tail: str
 
 
+class ResilienceSummary(TypedDict):
+    """What the nodes did about the network (issue 9); null where a node crashed."""
+
+    resends: int | None  # the trigger re-sent an input whose acknowledgement did not come in time
+    stale_inputs_ignored: int | None  # the plant refused an input older than the one it holds
+    repeated_inputs: int | None  # resends the plant had applied already (acknowledged again)
+    epochs: int | None  # trigger lives the monitor saw (a restart starts a new barrier)
+    open_loop_s: float | None  # simulation time the plant held an input older than the trigger's latest
+    m_nonpositive: int | None  # samples with m <= 0 (R3 fails: actuation delay drained m through -rho d^2)
+    state_barrier_violations: int | None  # samples with B/2 ||w||^2 above the barrier
+    worst_V_over_barrier: float | None
+    plant_stalls: int | None  # the plant's clock paused after a stall instead of catching up
+
+
 class DemoSummary(TypedDict):
     """The demo's summary (``--json``; undefined values, and values of a crashed node, are null)."""
 
@@ -74,6 +88,7 @@ class DemoSummary(TypedDict):
     monitor_crosscheck_compared: int | None
     actuation_delay_p50_s: float | None
     actuation_delay_p99_s: float | None
+    resilience: ResilienceSummary
     messages: dict[str, int | None]  # sent per topic
     bytes: dict[str, int | None]
     exit_codes: dict[str, int | None]
@@ -344,6 +359,12 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
         "monitor_crosscheck_compared": get(m, "crosscheck_compared"),
         "actuation_delay_p50_s": get(p, "actuation_delay_p50_s"),
         "actuation_delay_p99_s": get(p, "actuation_delay_p99_s"),
+        "resilience": {
+            "resends": get(t, "resends"), "stale_inputs_ignored": get(p, "boundary_input_stale"),
+            "repeated_inputs": get(p, "boundary_input_repeated"), "epochs": get(m, "epochs"),
+            "open_loop_s": get(m, "open_loop_s"), "m_nonpositive": get(m, "m_nonpositive"),
+            "state_barrier_violations": get(m, "state_barrier_violations"),
+            "worst_V_over_barrier": get(m, "worst_V_over_barrier"), "plant_stalls": get(p, "stalls")},
         "messages": {PROFILE: sent_profiles, INPUT: inputs, CLOCK: get(p, "clock_messages_sent")},
         "bytes": {
             PROFILE: sent_profiles * sizes["profile"] if sizes and sent_profiles is not None else None,
@@ -441,6 +462,11 @@ def print_summary(summary: DemoBagSummary, stream: IO[str] = sys.stdout) -> None
            for k in ("actuation_delay_p50_s", "actuation_delay_p99_s")}
     w(f"  actuation delay        p50 {_Value(ms_['actuation_delay_p50_s']):.3f} ms, p99 "
       f"{_Value(ms_['actuation_delay_p99_s']):.3f} ms (simulation time)\n")
+    r = _Fmt(summary["resilience"])
+    w(f"  network resilience     resends {r['resends']}, stale inputs ignored {r['stale_inputs_ignored']}, "
+      f"trigger epochs {r['epochs']}, open loop {r['open_loop_s']:.4f} s (sim), plant stalls {r['plant_stalls']}\n")
+    w(f"  performance barrier    worst V/barrier {r['worst_V_over_barrier']:.6f}; m <= 0 at {r['m_nonpositive']} "
+      f"samples (actuation delay drains m), B/2||w||^2 above the barrier at {r['state_barrier_violations']}\n")
     w(f"  barrier respected      {s['barrier_respected']}  (monitor V vs trigger V: max relative difference "
       f"{s['monitor_crosscheck_max_rel_V']:.2e} over {s['monitor_crosscheck_compared']} status samples)\n")
     w(f"  node exit codes        {s['exit_codes']}\n")

@@ -131,8 +131,12 @@ def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id, shm_
 
 
 def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_id):
+    """Two loops, /line_a and /line_b, on one domain. Line b also runs its sensor stream BEST_EFFORT
+    (``loop.profile_qos``), which every node of that loop must agree on; its bag says so."""
+    qos = {"/line_a": "reliable", "/line_b": "best_effort"}
     graphs = {ns: Graph(tmp_path / ns.strip("/"), str(PAPER_EXAMPLE_YAML), domain_id,
-                        {**PETC, "loop.real_time_factor": 5.0, "loop.horizon": 20.0}, namespace=ns)
+                        {**PETC, "loop.real_time_factor": 5.0, "loop.horizon": 20.0, "loop.profile_qos": qos[ns]},
+                        namespace=ns)
               for ns in ("/line_a", "/line_b")}
     watcher = StatusWatcher(domain_id)
     try:
@@ -148,13 +152,21 @@ def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_i
         watcher.close()
         for g in graphs.values():
             g.stop()
+    from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     for ns, (recorder, monitor, trigger, plant) in nodes.items():
         t, p = trigger.summary(), plant.summary()
-        assert t["updates"] == p["boundary_input_received"] == monitor.summary()["updates"], ns
-        assert p["profile_messages_sent"] == 2001 and t["samples"] == 2001
+        applied = [(r["epoch"], r["j"]) for r in p["inputs"] if r["outcome"] == "applied"]
+        assert applied == sorted(set(applied)) and set(applied) <= {(r["epoch"], r["j"]) for r in t["sends"]}, ns
+        assert p["profile_messages_sent"] == 2001
+        if qos[ns] == "reliable":  # every sample and every input arrives
+            assert t["updates"] == p["boundary_input_applied"] == monitor.summary()["updates"], ns
+            assert t["samples"] == 2001
+        else:  # a lost sample is a gap: counted, and handled by the PETC gap rule (covered or a forced event)
+            assert 0 < t["samples"] and t["samples"] + t["lost_samples"] <= 2001, t  # a lost last sample is unseen
+            assert t["gaps_covered"] + t["forced_events"] <= t["gaps"], t
         with AnyReader([graphs[ns].out / "bag"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             topics = {c.topic for c in reader.connections}
             other = "/line_b" if ns == "/line_a" else "/line_a"
@@ -164,3 +176,50 @@ def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_i
                       reader.messages(connections=[c for c in reader.connections
                                                    if c.topic == f"{ns}/pbetc/boundary_input"])}
             assert epochs == {float(t["epoch"])}  # only its own trigger's inputs
+        with open(next((graphs[ns].out / "bag").glob("*.mcap")), "rb") as f:
+            offered = next(c for c in make_reader(f).get_summary().channels.values()
+                           if c.topic == f"{ns}/pbetc/profile").metadata["offered_qos_profiles"]
+        assert f"reliability: {1 if qos[ns] == 'reliable' else 2}\n" in offered, offered  # rosbag2's integers
+
+
+def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id, shm_guard):
+    """SIGKILL of the monitor and the recorder leaves the loop alone; the restarted monitor gets the latched
+    input, its acknowledgement and the trigger's status at once and joins the running loop (seeded from the
+    trigger); the restarted recorder writes a new bag; the old one is readable after ``pbetc bag repair``."""
+    from pbetc_ros.analysis import analyze_bag
+    from pbetc_ros.bag import repair_bag
+
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+        recorder, monitor, trigger, plant = start_loop(graph, record=True)
+        watcher = StatusWatcher(domain_id)
+        try:
+            wait_sim_time(watcher, 10.0, [recorder, monitor, trigger, plant])
+            kill(monitor)
+            kill(recorder)
+            monitor2 = graph.start("monitor", label="monitor_restarted")
+            recorder2 = graph.start("recorder", label="recorder_restarted",
+                                    **{"record.output": str(tmp_path / "bag_restarted")})
+            watcher.wait(lambda: values(watcher, "/", "monitor").get("seeded_from_trigger") is True
+                         and values(watcher, "/", "monitor").get("processed", 0) > 0, 60,
+                         "the restarted monitor to join the running loop", [monitor2, trigger, plant])
+            t_join = values(watcher, "/", "plant")["sim_time"]
+            wait_sim_time(watcher, t_join + 10.0, [monitor2, recorder2, trigger, plant])
+        finally:
+            watcher.close()
+        codes = graph.stop()
+    assert codes == {"recorder": -signal.SIGKILL, "monitor": -signal.SIGKILL, "trigger": 0, "plant": 0,
+                     "monitor_restarted": 0, "recorder_restarted": 0}, codes
+    p, t, m2 = plant.summary(), trigger.summary(), monitor2.summary()
+    # the loop never noticed: every decision of the one trigger epoch applied, none stale or repeated twice
+    applied = {(r["epoch"], r["j"]) for r in p["inputs"] if r["outcome"] == "applied"}
+    assert applied == {(r["epoch"], r["j"]) for r in t["sends"]} and p["boundary_input_stale"] == 0
+    assert t["epoch"] == max(e for e, _ in applied) and len({e for e, _ in applied}) == 1
+    # the restarted monitor: the latched input and its acknowledgement at once, then judged the barrier
+    assert m2["seeded_from_trigger"] and m2["acknowledged"] >= 1 and m2["updates"] >= 1
+    assert m2["epochs"] == 1 and m2["barrier_respected"] is True, m2
+    old = tmp_path / "bag"
+    assert not (old / "metadata.yaml").exists()  # its writer died
+    assert repair_bag(old)["total_recovered"] > 0
+    before, after = analyze_bag(old), analyze_bag(tmp_path / "bag_restarted")
+    assert before["topics"]["/pbetc/profile"]["count"] > 0 and after["topics"]["/pbetc/profile"]["count"] > 0
+    assert after["topics"]["/pbetc/boundary_input"]["count"] >= 1  # the latched input, before any new event

@@ -83,6 +83,7 @@ def test_the_client_decodes_values_that_match_the_monitor(runs):
     assert inp.vector.y == mon["updates"] == trig["updates"]
     assert inp.vector.x == pytest.approx(trig["inputs"][-1], rel=1e-12)
     events = [client.decoder(ms.BOUNDARY_INPUT.resolved())(p) for _, p in client.messages[ms.BOUNDARY_INPUT.resolved()]]
+    events = list({(e.vector.z, e.vector.y): e for e in events}.values())  # one per (epoch, j): resends repeat it
     # the viz node is not in the start handshake: the t = 0 input can go out before the trigger has matched it
     assert events and [e.vector.x for e in events] == trig["inputs"][-len(events):]
     curves = client.messages["/pbetc/telemetry/profile"]
