@@ -46,6 +46,7 @@ Pure Python with ``struct``; no dependency, no ROS.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from typing import Any
 
 __all__ = ["SUBMESSAGES", "RtpsClassifier", "ClassCounters", "is_builtin", "rtps_pieces"]
@@ -80,32 +81,33 @@ def is_builtin(entity_id: bytes) -> bool:
     return len(entity_id) == 4 and entity_id[3] & 0xC0 == 0xC0
 
 
-def _param_list(buf: bytes, start: int, end: int, little: bool) -> dict[int, bytes]:
-    """Parameters (id & 0x3fff -> value) of an RTPS ParameterList in ``buf[start:end]``."""
-    out: dict[int, bytes] = {}
+def _walk_params(buf: bytes, start: int, end: int, little: bool) -> Iterator[tuple[int, int, int]]:
+    """(pid, value offset, length) of each parameter of an RTPS ParameterList in ``buf[start:end]``, then
+    (PID_SENTINEL, offset just past it, 0) if it has a sentinel."""
     fmt = "<HH" if little else ">HH"
     pos = start
     while pos + 4 <= end:
         pid, length = struct.unpack_from(fmt, buf, pos)
         pos += 4
         if pid == PID_SENTINEL:
-            break
-        out.setdefault(pid & 0x3FFF, bytes(buf[pos:pos + length]))
+            yield pid, pos, 0
+            return
+        yield pid, pos, length
         pos += length
+
+
+def _param_list(buf: bytes, start: int, end: int, little: bool) -> dict[int, bytes]:
+    """Parameters (id & 0x3fff -> value) of an RTPS ParameterList in ``buf[start:end]``."""
+    out: dict[int, bytes] = {}
+    for pid, pos, length in _walk_params(buf, start, end, little):
+        if pid != PID_SENTINEL:
+            out.setdefault(pid & 0x3FFF, bytes(buf[pos:pos + length]))
     return out
 
 
 def _param_list_end(buf: bytes, start: int, end: int, little: bool) -> int:
     """Offset just past a ParameterList's sentinel (``end`` if there is none)."""
-    fmt = "<HH" if little else ">HH"
-    pos = start
-    while pos + 4 <= end:
-        pid, length = struct.unpack_from(fmt, buf, pos)
-        pos += 4
-        if pid == PID_SENTINEL:
-            return pos
-        pos += length
-    return end
+    return next((pos for pid, pos, _ in _walk_params(buf, start, end, little) if pid == PID_SENTINEL), end)
 
 
 def _topic_name(value: bytes, little: bool) -> str | None:

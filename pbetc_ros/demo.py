@@ -35,7 +35,7 @@ from pbetc_core.validation import ParameterError
 
 from . import PAPER_EXAMPLE_YAML
 from .analysis import analyze_bag
-from .launch import Graph, NodeProcess, private_domain_id
+from .launch import Graph, NodeProcess, private_domain_id, raise_if_exited
 from .summaries import NodeOutcome, status_key
 
 if TYPE_CHECKING:
@@ -149,10 +149,7 @@ class StatusWatcher:
         """Spin until ``predicate()``; RuntimeError (with the log's tail) if a node in ``nodes`` exits first."""
         deadline = time.monotonic() + timeout
         while not predicate():
-            for n in nodes:
-                if not n.alive():
-                    raise RuntimeError(f"{n.name} exited with code {n.proc.returncode} while waiting for {what}; "
-                                       f"its log:\n{n.output()[-4000:]}")
+            raise_if_exited(nodes, what)
             if time.monotonic() > deadline:
                 raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.1)

@@ -45,6 +45,11 @@ from netlab import NetworkSpec, SpecError
 from netlab.hosts import Lab
 from netlab.stats import DROP_CAUSES
 
+from .launch import raise_if_exited
+
+_TOPIC_CATEGORY = {ms.PROFILE.name: "profile", ms.BOUNDARY_INPUT.name: "inputs", ms.APPLIED_INPUT.name: "acks",
+                   ms.DIAGNOSTICS.name: "status", ms.CLOCK.name: "clock"}
+
 __all__ = ["LAB_HOSTS", "PLACEMENT", "LabLoop", "RelayWatcher", "dds_environment", "network_from_config",
            "network_summary", "loop_network_metrics", "print_network_summary", "require_lab", "CATEGORIES",
            "OPEN_LOOP_DEFINITION"]
@@ -71,18 +76,8 @@ def category(cls: str) -> str:
     if cls.startswith("data:"):
         name = cls[5:]
         topic = ms.topic_of("/" + name[3:]) if name.startswith("rt/") else None
-        if topic is ms.PROFILE:
-            return "profile"
-        if topic is ms.BOUNDARY_INPUT:
-            return "inputs"
-        if topic is ms.APPLIED_INPUT:
-            return "acks"
-        if topic is ms.DIAGNOSTICS:
-            return "status"
-        if topic is ms.CLOCK:
-            return "clock"
-        if topic in ms.TELEMETRY_TOPICS:
-            return "telemetry"
+        if topic is not None:
+            return "telemetry" if topic in ms.TELEMETRY_TOPICS else _TOPIC_CATEGORY.get(topic.name, "ros_graph")
         return "other" if name == "?" else "ros_graph"
     if cls.startswith("reliability:"):
         return "reliability"
@@ -181,10 +176,7 @@ class RelayWatcher:
         exits first, TimeoutError after ``timeout`` seconds."""
         deadline = time.monotonic() + timeout
         while not predicate():
-            for n in nodes:
-                if not n.alive():
-                    raise RuntimeError(f"{n.name} exited with code {n.proc.returncode} while waiting for {what}; "
-                                       f"its log:\n{n.output()[-4000:]}")
+            raise_if_exited(nodes, what)
             if self.proc.poll() is not None:
                 raise RuntimeError(f"the status relay exited with code {self.proc.returncode} while waiting for {what}")
             left = deadline - time.monotonic()

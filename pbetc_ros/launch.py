@@ -14,13 +14,13 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
 from .summaries import NodeOutcome, read_summary
 
-__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement"]
+__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement", "raise_if_exited"]
 
 LOG_TAIL_CHARS = 3000
 """How much of a node's log an outcome keeps (the end, where a crash shows)."""
@@ -121,6 +121,14 @@ class NodeProcess:
         """Exit code (None while running), summary and the tail of the log."""
         return {"name": self.name, "exit_code": self.proc.poll(), "summary": self.summary(),
                 "log_tail": self.output()[-LOG_TAIL_CHARS:]}
+
+
+def raise_if_exited(nodes: Sequence[NodeProcess], what: str) -> None:
+    """RuntimeError with the log's tail if a node of ``nodes`` has exited while waiting for ``what``."""
+    for n in nodes:
+        if not n.alive():
+            raise RuntimeError(f"{n.name} exited with code {n.proc.returncode} while waiting for {what}; "
+                               f"its log:\n{n.output()[-4000:]}")
 
 
 class Graph:
