@@ -16,8 +16,10 @@ second-order diamond scheme.
 """
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.special import iv, jv
@@ -207,18 +209,46 @@ def numerical_kernels(plant: Plant, refine: int = 2) -> Kernels:
 KERNEL_METHODS = ("auto", "closed-form", "numerical")
 
 
+_CACHE: "OrderedDict[bytes, Kernels]" = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def _plant_key(plant: Plant, method: str) -> bytes:
+    """A digest of everything the kernels are computed from: eps, q, theta, the grid and lambda on it."""
+    h = hashlib.sha1(method.encode())
+    h.update(np.array([plant.eps, plant.q, plant.theta1, plant.theta2, plant.grid.nodes], dtype=float).tobytes())
+    h.update(np.ascontiguousarray(plant.lam, dtype=float).tobytes())
+    return h.digest()
+
+
 def kernels_for(plant: Plant, method: str = "auto") -> Kernels:
-    """Closed form for constant lambda, numerical otherwise (``method`` in :data:`KERNEL_METHODS` may force one)."""
+    """Closed form for constant lambda, numerical otherwise (``method`` in :data:`KERNEL_METHODS` may force one).
+
+    The kernels depend only on the plant, so they are computed once per plant (the last few are kept,
+    keyed by a digest of eps, q, theta1, theta2, the grid and lambda) and shared read-only: Table 1 and a
+    sweep run many designs of one plant.
+    """
     if method not in KERNEL_METHODS:
         raise ParameterError(f"unknown kernel method {method!r}; choose one of {', '.join(KERNEL_METHODS)}")
-    if method == "closed-form" or (method == "auto" and plant.lam_is_constant):
-        kernels = closed_form_kernels(plant)
-    else:
-        kernels = numerical_kernels(plant)
+    resolved = "closed-form" if method == "closed-form" or (method == "auto" and plant.lam_is_constant) \
+        else "numerical"
+    key = _plant_key(plant, resolved)
+    cached = _CACHE.get(key)
+    if cached is not None:
+        _CACHE.move_to_end(key)
+        return cached
+    kernels = closed_form_kernels(plant) if resolved == "closed-form" else numerical_kernels(plant)
     finite = all(bool(np.all(np.isfinite(getattr(kernels, f)))) for f in ("K", "L", "k", "dk", "d2k"))
     if not finite:
         raise ParameterError(f"kernels: K, L or k is not finite on the grid (lambda_max/eps = "
                              f"{plant.lam_max / plant.eps:.3g} is too large for float64); reduce lambda or raise eps")
+    for f in fields(kernels):
+        value = getattr(kernels, f.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    _CACHE[key] = kernels
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
     return kernels
 
 
