@@ -51,11 +51,6 @@ ROUNDING = 1e-18
 """Modes contributing less than this, relative to the state's size, are dropped."""
 
 
-def _quadratic(R: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
-    """Row-wise R_n . R_n, or R_n^T M R_n."""
-    return np.einsum("ij,ij->i", R if M is None else R @ M, R)
-
-
 class BlockPlant:
     """Closed forms of the sample functionals along a block with a held input.
 
@@ -86,17 +81,27 @@ class BlockPlant:
         self.powers = np.exp(np.outer(n, self.log_r))  # r^n
         self.step = self.powers * f  # a unit input step's deviation after n samples, F_n = r^n f
         GF = self.step @ G
-        self.step_pair_vectors = np.stack([self.step, GF], axis=1)  # [n] = F_n, G F_n
         # [n] = (int k, u(1), <f, .>, <G f, .>) of F_n, ||F_n||^2, F_n^T G F_n
         self.step_scalars = np.column_stack([self.step @ self.lin, np.einsum("ij,ij->i", self.step, self.step),
                                              np.einsum("ij,ij->i", GF, self.step)])
         # [n, p] = F_n . F_p, F_n^T G F_p for n <= head: two steps, p - n samples apart
         first = self.step[: self.head + 1]
         self.step_pairs = np.stack([first @ self.step.T, GF[: self.head + 1] @ self.step.T], axis=2)
+        self.step_rest = np.column_stack([self.step_scalars, np.ones(len(n))])  # and the rest state's 1
+        self.growing = bool(np.any(self.log_r > 0))
+        self.step_cross = GF * self.powers  # [n, k] = (G F_n)_k r_k^n: G F_n . r^n b = step_cross[n] @ b
+        # pairs k <= i of the first modes, ordered by i (those of m modes come first): (r_i r_k)^n for n <= head
+        M = min(self.HEAD_PAIR_MODES, len(f))
+        i, k = np.tril_indices(M)
+        self.pair_i, self.pair_k = i, k
+        self.pair_weight = np.where(i == k, 1.0, 2.0) * G[i, k]  # z^T G z = sum over pairs of weight z_i z_k
+        self.pair_powers = np.exp(np.outer(np.arange(self.head + 1), self.log_r[i] + self.log_r[k]))
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
-        self._layouts: dict[int, tuple[np.ndarray, ...]] = {}
+
+    HEAD_PAIR_MODES = 64
+    """The head tabulates (r_i r_k)^n for pairs of this many modes (more kept modes: computed directly)."""
 
     _cache: "OrderedDict[bytes, BlockPlant]" = OrderedDict()
     CACHE_SIZE = 4
@@ -140,21 +145,22 @@ class BlockPlant:
         input steps s (at the block's start) and s1 (L1 <= head samples earlier) and
         the older deviation b, decayed since.
         """
-        out = np.empty((4, 1, hi - lo))
+        out = np.empty((4, hi - lo))
         at = 0
-        args = (np.array([U]), b[None], np.array([s1]), np.array([L1]), np.array([s]))
+        floor = ROUNDING * ((abs(U) + abs(s1) + abs(s)) * self.f_norm + math.sqrt(float(b @ b)))
         if lo <= self.head:
             mid = min(hi, self.head + 1)
-            out[:, :, : mid - lo] = self._head(*args, lo, np.array([mid - lo]))
+            self._head1(out[:, : mid - lo], U, b, s1, L1, s, lo, floor)
             at, lo = mid - lo, mid
         if lo < hi:
-            E = (b + s1 * self.step[L1] + s * self.f)[None]
-            floor = self._floor(*args[:2], args[2], args[4])
+            E = b + s * self.f
+            if s1:
+                E += s1 * self.step[L1]
             while lo < hi:  # segments [lo, 2 lo) (at least 1024 long): later ones keep fewer modes
                 end = min(hi, max(2 * lo, lo + 1024), lo + self.TAIL_LENGTH)
-                out[:, :, at:at + end - lo] = self._direct(args[0], E, lo, end - lo, floor)
+                self._direct1(out[:, at:at + end - lo], U, E, lo, floor)
                 at, lo = at + end - lo, end
-        return out[:, 0]
+        return out
 
     def evaluate_many(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray,
                       L: np.ndarray) -> np.ndarray:
@@ -180,98 +186,186 @@ class BlockPlant:
         size = np.sqrt(np.einsum("...j,...j->...", b, b))
         return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + size)
 
-    def _power_table(self, m: int, columns: np.ndarray) -> np.ndarray:
-        """Rows 1, r_i^n, (r_i r_k)^n (see :meth:`_tail_layout`) for m modes at sample offsets ``columns``."""
-        lin_rows, pair_rows, i, k = self._tail_layout(m)[:4]
-        rates = np.zeros(1 + m * (m + 3) // 2)
-        rates[lin_rows] = self.log_r[:m]
-        rates[pair_rows] = self.log_r[i] + self.log_r[k]
-        return np.exp(np.outer(rates, columns))
-
-    def _coefficients(self, U: np.ndarray, c: np.ndarray, m: int) -> np.ndarray:
-        """(k, 4, rows): the rows' coefficients on 1, c_i r_i^n and c_i c_k (r_i r_k)^n (z_n = U f + r^n c)."""
-        lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
-        C = np.zeros((len(U), 4, 1 + m * (m + 3) // 2))
-        C[:, :, 0] = self.rest * np.stack([U, U, U * U, U * U], axis=1)
-        C[:, :, lin_rows] = (c[:, :, None] * self.lin[:m]).transpose(0, 2, 1)
-        C[:, 2:, lin_rows] *= 2 * U[:, None, None]
-        C[:, 3, pair_rows] = weight * (c[:, i] * c[:, k])
-        C[:, 2, diagonal] = c * c
-        return C
-
     def _head(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray, lo: int,
               L: np.ndarray) -> np.ndarray:
         """Rows (4, k, n) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
 
         The deviation r^n e = r^n b + s1 F_{n+L1} + s F_n: the steps' parts from the
-        tables, the older part r^n b on its kept modes.
+        tables, the older part r^n b on its kept modes, every term one product of
+        coefficients (per block) with a table of functions of n: r_i^n (the linear
+        functionals), r_i^{2n} (||u||^2, a sum of squares in the modes), (r_i r_k)^n
+        (b^T G b) and (G F_n)_k r_k^n (the cross terms with the steps in ||w||^2).
         """
         K, Lmax = len(L), int(L.max())
-        n = np.arange(lo, lo + Lmax)
-        later = L1[:, None] + n  # (k, n): samples since the earlier step
+        n0, n1 = lo, lo + Lmax
         floor = self._floor(U, B, S1, S) + 1e-300
-        size = np.abs(B) * np.maximum(self.powers[lo], self.powers[lo + Lmax - 1]) / floor[:, None]
+        size = np.abs(B) * np.maximum(self.powers[n0], self.powers[n1 - 1]) / floor[:, None]
         r = max(1, self._kept(size.max(axis=0), 1.0))
-        Rb = self.powers[lo:lo + Lmax, :r] * B[:, None, :r]  # (k, n, modes): r^n b
-        Rb2 = Rb.reshape(-1, r)
-        pairs = self.step_pair_vectors[:, :, :r]
-        Xn = np.einsum("kir,icr->kic", Rb, pairs[lo:lo + Lmax])  # F_n . r^n b, G F_n . r^n b
-        Xl = np.einsum("kir,kicr->kic", Rb, pairs[later])  # the same with F_{n+L1}
-        Sn, Sl = self.step_scalars[lo:lo + Lmax], self.step_scalars[later]
-        S1c, Sc = S1[:, None, None], S[:, None, None]
-        # lin . (r^n b + s1 F_{n+L1} + s F_n)
-        lin = (Rb2 @ self.lin[:r]).reshape(K, Lmax, 4) + S1c * Sl[..., :4] + Sc * Sn[:, :4]
-        quad = (np.stack([np.einsum("ij,ij->i", Rb2, Rb2), _quadratic(Rb2, self.G[:r, :r])], axis=1).reshape(K, Lmax, 2)
-                + S1c * S1c * Sl[..., 4:] + Sc * Sc * Sn[:, 4:] + 2 * S1c * Xl + 2 * Sc * Xn
-                + 2 * (Sc * S1c) * self.step_pairs[n, later])
+        Bk = B[:, :r]
+        U2 = 2 * U
+        # linear functionals of r^n b (the cross terms with U f carry 2U) and the step s F_n's
+        CL = self.lin[:r].T[:, None, :] * Bk  # (4, k, r)
+        CL[2:] *= U2[:, None]
+        out = (CL.reshape(4 * K, r) @ self.powers[n0:n1, :r].T).reshape(4, K, Lmax)
+        out += self._step_rows(U2, S)[..., None] * self.step_scalars[n0:n1, :4].T[:, None, :]
+        out[2:] += (S * S)[:, None] * self.step_scalars[n0:n1, 4:].T[:, None, :]
+        # ||u||^2: |r^n b|^2 + 2 s F_n . r^n b + 2 s1 F_{n+L1} . r^n b, all sums of b_i (...) r_i^{2n}
+        Sc, S1c = S[:, None], S1[:, None]
+        has_s1 = bool(S1.any())
+        C2 = Bk + 2 * Sc * self.f[:r]
+        if has_s1:
+            C2 += 2 * S1c * self.step[L1, :r]
+        out[2] += (Bk * C2) @ self.powers[2 * n0:2 * n1:2, :r].T
+        # ||w||^2: (r^n b)^T G (r^n b) and the cross terms 2 s G F_n . r^n b (+ the same for s1)
+        P = r * (r + 1) // 2
+        if P <= len(self.pair_i):
+            i, k, w = self._pairs(r)
+            out[3] += (w * Bk[:, i] * Bk[:, k]) @ self.pair_powers[n0:n1, :P].T
+        else:
+            Rb = self.powers[n0:n1, :r] * Bk[:, None, :]  # (k, n, modes): r^n b
+            out[3] += np.einsum("knr,knr->kn", Rb @ self.G[:r, :r], Rb)
+        out[3] += (2 * Sc * Bk) @ self.step_cross[n0:n1, :r].T
+        if has_s1:  # the earlier step: its tables at n + L1
+            later = L1[:, None] + np.arange(n0, n1)  # (k, n): samples since the earlier step
+            Tl = self.step_scalars[later]  # (k, n, 6)
+            out += self._step_rows(U2, S1)[..., None] * Tl[..., :4].transpose(2, 0, 1)
+            out[2:] += (S1 * S1)[:, None] * Tl[..., 4:].transpose(2, 0, 1)
+            # G F_{n+L1} . r^n b = step_cross[n + L1] . (r^-L1 b)
+            out[3] += np.einsum("knr,kr->kn", self.step_cross[later, :r], 2 * S1c * Bk / self.powers[L1, :r])
+            out[2:] += 2 * (S * S1)[:, None] * self.step_pairs[np.arange(n0, n1), later].transpose(2, 0, 1)
+        out += self._rest_rows(U)[..., None]
+        return out
+
+    def _kept1(self, c: np.ndarray, floor: float) -> int:
+        """Number of leading modes of c (one block) that hold every mode above ``floor`` (at least 1)."""
+        idx = np.flatnonzero(np.abs(c) > floor)
+        return int(idx[-1]) + 1 if idx.size else 1
+
+    def _head1(self, out: np.ndarray, U: float, b: np.ndarray, s1: float, L1: int, s: float, lo: int,
+               floor: float) -> None:
+        """:meth:`_head` for one block, into ``out`` (4, n): samples lo <= n < lo + n, the same terms
+        with the scalars of one block (fewer, larger operations)."""
+        n0, n1 = lo, lo + out.shape[1]
+        peak = np.maximum(self.powers[n0], self.powers[n1 - 1]) if self.growing else self.powers[n0]
+        r = self._kept1(b * peak, floor + 1e-300)
+        bk = b[:r]
+        U2 = 2 * U
+        C = self.lin[:r].T * bk  # linear functionals of r^n b, the cross terms with U f carry 2U
+        C[2:] *= U2
         k0, p0, f0, w0 = self.rest
-        Uc = U[:, None]
-        return np.stack([Uc * k0 + lin[..., 0], Uc * p0 + lin[..., 1],
-                         Uc * Uc * f0 + 2 * Uc * lin[..., 2] + quad[..., 0],
-                         Uc * Uc * w0 + 2 * Uc * lin[..., 3] + quad[..., 1]])
+        UU = U * U
+        # the step s F_n and the rest state U f: coefficients on the columns of step_rest
+        coef = np.array([[s, 0.0, 0.0, 0.0, 0.0, 0.0, U * k0], [0.0, s, 0.0, 0.0, 0.0, 0.0, U * p0],
+                         [0.0, 0.0, U2 * s, 0.0, s * s, 0.0, UU * f0], [0.0, 0.0, 0.0, U2 * s, 0.0, s * s, UU * w0]])
+        np.matmul(C, self.powers[n0:n1, :r].T, out=out)
+        out += coef @ self.step_rest[n0:n1].T
+        c2 = bk + 2 * s * self.f[:r]
+        if s1:
+            c2 += 2 * s1 * self.step[L1, :r]
+        out[2] += (bk * c2) @ self.powers[2 * n0:2 * n1:2, :r].T
+        P = r * (r + 1) // 2
+        if P <= len(self.pair_i):
+            i, k, w = self._pairs(r)
+            out[3] += (w * bk[i] * bk[k]) @ self.pair_powers[n0:n1, :P].T
+        else:
+            Rb = self.powers[n0:n1, :r] * bk
+            out[3] += np.einsum("nr,nr->n", Rb @ self.G[:r, :r], Rb)
+        out[3] += (2 * s * bk) @ self.step_cross[n0:n1, :r].T
+        if s1:
+            m0, m1 = n0 + L1, n1 + L1
+            coef1 = np.array([[s1, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, s1, 0.0, 0.0, 0.0, 0.0],
+                              [0.0, 0.0, U2 * s1, 0.0, s1 * s1, 0.0], [0.0, 0.0, 0.0, U2 * s1, 0.0, s1 * s1]])
+            out += coef1 @ self.step_scalars[m0:m1].T
+            out[3] += (2 * s1 * bk / self.powers[L1, :r]) @ self.step_cross[m0:m1, :r].T
+            n = np.arange(n0, n1)
+            out[2:] += 2 * s * s1 * self.step_pairs[n, n + L1].T
 
-    TAIL_LENGTH, TAIL_MODES = 4096, 20
-    """Past the head, segments of up to TAIL_LENGTH samples read a table of powers on the first TAIL_MODES modes."""
+    def _pairs(self, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pairs k <= i < m (ordered by i) and their ||w||^2 weights (2 - [i = k]) G_ik."""
+        P = m * (m + 1) // 2
+        if P <= len(self.pair_i):
+            return self.pair_i[:P], self.pair_k[:P], self.pair_weight[:P]
+        i, k = np.tril_indices(m)
+        return i, k, np.where(i == k, 1.0, 2.0) * self.G[i, k]
 
-    def _tail_layout(self, m: int) -> tuple[np.ndarray, ...]:
-        """Rows of the power table: 1, then for each mode i: r_i^j and (r_i r_k)^j for k <= i.
+    def _step_rows(self, U2: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """(4, k): a step S's coefficients on (int k, u(1), <f, .>, <G f, .>) of F_n in the four rows."""
+        return np.stack([S, S, U2 * S, U2 * S])
 
-        With m modes the first 1 + m (m + 3)/2 rows hold every power a segment needs, so
-        that the four rows on a segment are one product of coefficients with the table.
-        Returns the rows of r_i^j, of (r_i r_k)^j, i, k, the rows with k = i, and the
-        ||w||^2 weight of each pair, (2 - [i = k]) G_ik.
-        """
-        if m not in self._layouts:
-            i, k = np.tril_indices(m)  # pairs k <= i, ordered by i
-            lin_rows = 1 + np.arange(m) * (np.arange(m) + 3) // 2
-            pair_rows = lin_rows[i] + 1 + k
-            self._layouts[m] = (lin_rows, pair_rows, i, k, pair_rows[i == k], np.where(i == k, 1.0, 2.0) * self.G[i, k])
-        return self._layouts[m]
+    def _rest_rows(self, U: np.ndarray) -> np.ndarray:
+        """(4, k): the rows at the rest state U f."""
+        UU = U * U
+        return self.rest[:, None] * np.stack([U, U, UU, UU])
 
-    def _tail_table(self) -> tuple[int, np.ndarray]:
+    TAIL_LENGTH, TAIL_MODES, TAIL_PAIR_MODES = 4096, 20, 8
+    """Past the head, segments of up to TAIL_LENGTH samples read a table of r_i^j and r_i^{2j} on the first
+    TAIL_MODES modes and of (r_i r_k)^j on the first TAIL_PAIR_MODES (few modes: reading the pairs' powers
+    is cheaper than forming z^T G z; more modes: the other way round)."""
+
+    def _tail_table(self, m: int, L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """r_i^j, r_i^{2j} (m, L) and, if m <= TAIL_PAIR_MODES, (r_i r_k)^j (pairs, L) at offsets 0 <= j < L."""
+        if m > self.TAIL_MODES:
+            lin = np.exp(np.outer(self.log_r[:m], np.arange(L)))
+            return lin, lin * lin, None
         if not hasattr(self, "_tail"):
-            M = min(self.TAIL_MODES, len(self.f))
-            table = self._power_table(M, np.arange(self.TAIL_LENGTH))
+            M, Mp = min(self.TAIL_MODES, len(self.f)), min(self.TAIL_PAIR_MODES, len(self.f))
+            i, k = np.tril_indices(Mp)
+            rates = np.concatenate([self.log_r[:M], 2 * self.log_r[:M], self.log_r[i] + self.log_r[k]])
+            table = np.exp(np.outer(rates, np.arange(self.TAIL_LENGTH)))
             table.flags.writeable = False
-            self._tail = (M, table)
-        return self._tail
+            self._tail = (M, Mp, table)
+        M, Mp, table = self._tail
+        pairs = table[2 * M:2 * M + m * (m + 1) // 2, :L] if m <= Mp else None
+        return table[:m, :L], table[M:M + m, :L], pairs
 
     def _direct(self, U: np.ndarray, E: np.ndarray, lo: int, L: int, floor: np.ndarray) -> np.ndarray:
         """Rows (4, k, n) for deviations E[k] at samples lo <= n < lo + L, L <= TAIL_LENGTH.
 
-        Past the head few modes are left. With c = r^lo e on the m kept modes, the rows
-        are sums of c_i r_i^j (int k u, u(1), the cross terms with U f) and of
-        c_i c_k (r_i r_k)^j (||u||^2, ||w||^2 = z^T G z): one product of the
-        coefficients with the table of powers (built for this segment if m > TAIL_MODES).
+        Past the head few modes are left: with c = r^lo e on the m kept modes, the
+        deviation at n = lo + j is R_j = c r^j, the rows are lin . R_j (int k u, u(1), the
+        cross terms with U f), sum_i c_i^2 r_i^{2j} (||u||^2) and R_j^T G R_j (||w||^2 =
+        z^T G z), the last as sum over pairs of c_i c_k (r_i r_k)^j when m is small.
         """
         K = len(U)
-        size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + L - 1, lo)) / (floor[:, None] + 1e-300)
-        m = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
-        M, table = self._tail_table()
-        n_rows = 1 + m * (m + 3) // 2
-        powers = table[:n_rows, :L] if m <= M else self._power_table(m, np.arange(L))
-        C = self._coefficients(U, E[:, :m] * np.exp(self.log_r[:m] * lo), m)  # c = r^lo e
-        return (C.reshape(4 * K, n_rows) @ powers).reshape(K, 4, L).transpose(1, 0, 2)
+        c = E * np.exp(self.log_r * lo)  # r^lo e
+        m = max(1, self._kept((np.abs(c) * self.tail_peak(L) / (floor[:, None] + 1e-300)).max(axis=0), 1.0))
+        c = c[:, :m]
+        lin, square, pairs = self._tail_table(m, L)
+        C = self.lin[:m].T[:, None, :] * c  # (4, k, m)
+        C[2:] *= 2 * U[:, None]
+        out = (C.reshape(4 * K, m) @ lin).reshape(4, K, L)
+        out[2] += (c * c) @ square
+        if pairs is not None:
+            i, k, w = self._pairs(m)
+            out[3] += (w * c[:, i] * c[:, k]) @ pairs
+        else:
+            R = c[:, None, :] * lin.T  # (k, j, modes)
+            out[3] += np.einsum("kjm,kjm->kj", R @ self.G[:m, :m], R)
+        out += self._rest_rows(U)[..., None]
+        return out
+
+    def _direct1(self, out: np.ndarray, U: float, E: np.ndarray, lo: int, floor: float) -> None:
+        """:meth:`_direct` for one block, into ``out`` (4, L)."""
+        L = out.shape[1]
+        c = E * np.exp(self.log_r * lo)  # r^lo e
+        m = self._kept1(c * self.tail_peak(L), floor + 1e-300)
+        c = c[:m]
+        lin, square, pairs = self._tail_table(m, L)
+        C = self.lin[:m].T * c
+        C[2:] *= 2 * U
+        np.matmul(C, lin, out=out)
+        out[2] += (c * c) @ square
+        if pairs is not None:
+            i, k, w = self._pairs(m)
+            out[3] += (w * c[i] * c[k]) @ pairs
+        else:
+            R = lin.T * c  # (j, modes)
+            out[3] += np.einsum("jm,jm->j", R @ self.G[:m, :m], R)
+        out += (self.rest * np.array([U, U, U * U, U * U]))[:, None]
+
+    def tail_peak(self, L: int) -> Any:
+        """max over 0 <= j < L of r_i^j: 1 for decaying modes, r_i^(L-1) for growing ones."""
+        return np.exp(np.maximum(self.log_r, 0.0) * (L - 1)) if self.growing else 1.0
 
     def decay(self, e: np.ndarray, n: int) -> np.ndarray:
         """r^n e: a deviation after n samples."""
