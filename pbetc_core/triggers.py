@@ -132,8 +132,9 @@ class EventTrigger:
             if flips.size:
                 n = int(flips[0]) + 1
         events: list[int] = []
-        start = 0
-        for end in ends:
+        decided = self._events_at_ends(s, ends, n, m, W, g, events)
+        start = ends[decided - 1] if decided else 0
+        for end in ends[decided:] if not decided or start < n else ():
             stop = min(end, n)
             mask = self._event_mask(s.window(start, stop), d[start:stop], m[start:stop], W[start:stop],
                                     gamma[start:stop])
@@ -152,6 +153,13 @@ class EventTrigger:
                 break
         return BlockResult(start, bool(events) and events[-1] == start - 1, d[:start], m[:start], W[:start],
                            gamma[:start], events)
+
+    def _events_at_ends(self, s: Samples, ends: list[int], n: int, m: np.ndarray, W: np.ndarray,
+                        g: tuple[np.ndarray, np.ndarray], events: list[int]) -> int:
+        """Hook for :meth:`process`: decide the leading blocks of ``ends`` whose first event is their
+        last sample (as the loop of :meth:`process` would, with the same arithmetic), commit them, append
+        their sample indices to ``events`` and return how many; the loop decides the rest. Default: none."""
+        return 0
 
 
 class PerformanceBarrierCETC(EventTrigger):
@@ -211,12 +219,13 @@ class PerformanceBarrierSTC(EventTrigger):
         super().__init__(design, c, robust)
         self.scheduled = 0.0
         self.interval: float | None = None
+        self._lam_max = design.plant.lam_max  # the design (and its plant) is immutable
 
     def self_trigger_interval(self, nu2: float, m: float, W: float) -> float:
         """G^p = max{tau, tau_check} from (cvbsq), (aacbnm) with H = (aasder) ||u||^2."""
         p, c = self.design, self.c
         H = p.H_coefficient * nu2
-        lam = p.plant.lam_max
+        lam = self._lam_max
         if H <= 0:
             return math.inf
         shared = p.gamma * p.rho * H / (2 * lam + p.eta)
@@ -239,10 +248,40 @@ class PerformanceBarrierSTC(EventTrigger):
         self.interval = self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
         self.scheduled = base + self.interval
 
+    def _threshold(self, scheduled: float) -> float:
+        """The first sample at or after ``scheduled`` (to 1e-9 relative) is the event sample."""
+        return scheduled - 1e-9 * max(1.0, abs(scheduled))
+
     def _event_mask(self, s: Samples, d: np.ndarray, m: np.ndarray, W: np.ndarray,
                     gamma: np.ndarray) -> np.ndarray:
-        tol = 1e-9 * max(1.0, abs(self.scheduled))
-        return s.t[: len(d)] >= self.scheduled - tol
+        return s.t[: len(d)] >= self._threshold(self.scheduled)
+
+    def _events_at_ends(self, s: Samples, ends: list[int], n: int, m: np.ndarray, W: np.ndarray,
+                        g: tuple[np.ndarray, np.ndarray], events: list[int]) -> int:
+        """The schedule needs only the samples at the guessed event samples: block i (samples
+        ends[i-1]..ends[i]-1) ends with its first event iff its last sample is the first at or after
+        the scheduled time; each event schedules the next (:meth:`_on_event`), scalar by scalar as there."""
+        if len(ends) < 2 or len(self.events) < 1:
+            return 0
+        last = np.asarray(ends) - 1
+        t = s.t[last].tolist()
+        before = s.t[np.maximum(last - 1, 0)].tolist()
+        nu2, m_at, W_at, ku = (a[last].tolist() for a in (s.nu2, m, W, s.ku))
+        scheduled, interval = self.scheduled, self.interval
+        decided, start = 0, 0
+        for i, end in enumerate(ends):
+            threshold = self._threshold(scheduled)
+            if end > n or not t[i] >= threshold or (end - 1 > start and before[i] >= threshold):
+                break
+            self.events.append((t[i], ku[i]))
+            events.append(end - 1)
+            interval = self.self_trigger_interval(nu2[i], m_at[i], W_at[i])
+            scheduled = scheduled + interval
+            decided, start = i + 1, end
+        if decided:
+            self.state.commit(s, ends[decided - 1] - 1, m, W, g, update=True)
+            self.scheduled, self.interval = scheduled, interval
+        return decided
 
 
 _FAMILIES: dict[Family, type[EventTrigger]] = {
