@@ -90,6 +90,7 @@ class BlockPlant:
         self.step_rest = np.column_stack([self.step_scalars, np.ones(len(n))])  # and the rest state's 1
         self.growing = bool(np.any(self.log_r > 0))
         self.step_cross = GF * self.powers  # [n, k] = (G F_n)_k r_k^n: G F_n . r^n b = step_cross[n] @ b
+        self.step_all = np.column_stack([self.step_scalars, self.step_cross])
         # pairs k <= i of the first modes, ordered by i (those of m modes come first): (r_i r_k)^n for n <= head
         M = min(self.HEAD_PAIR_MODES, len(f))
         i, k = np.tril_indices(M)
@@ -199,24 +200,24 @@ class BlockPlant:
         K, Lmax = len(L), int(L.max())
         n0, n1 = lo, lo + Lmax
         floor = self._floor(U, B, S1, S) + 1e-300
-        size = np.abs(B) * np.maximum(self.powers[n0], self.powers[n1 - 1]) / floor[:, None]
-        r = max(1, self._kept(size.max(axis=0), 1.0))
+        peak = np.maximum(self.powers[n0], self.powers[n1 - 1]) if self.growing else self.powers[n0]
+        r = max(1, self._kept((np.abs(B) * peak > floor[:, None]).any(axis=0), 0.5))
         Bk = B[:, :r]
         U2 = 2 * U
-        # linear functionals of r^n b (the cross terms with U f carry 2U) and the step s F_n's
+        # linear functionals of r^n b (the cross terms with U f carry 2U)
         CL = self.lin[:r].T[:, None, :] * Bk  # (4, k, r)
         CL[2:] *= U2[:, None]
         out = (CL.reshape(4 * K, r) @ self.powers[n0:n1, :r].T).reshape(4, K, Lmax)
-        out += self._step_rows(U2, S)[..., None] * self.step_scalars[n0:n1, :4].T[:, None, :]
-        out[2:] += (S * S)[:, None] * self.step_scalars[n0:n1, 4:].T[:, None, :]
+        # the step s F_n: its functionals, ||F_n||^2, F_n^T G F_n and 2 s G F_n . r^n b, from step_all
+        out += (self._step_coefficients(U2, S, 2 * S[:, None] * Bk).reshape(4 * K, 6 + r)
+                @ self.step_all[n0:n1, :6 + r].T).reshape(4, K, Lmax)
         # ||u||^2: |r^n b|^2 + 2 s F_n . r^n b + 2 s1 F_{n+L1} . r^n b, all sums of b_i (...) r_i^{2n}
-        Sc, S1c = S[:, None], S1[:, None]
         has_s1 = bool(S1.any())
-        C2 = Bk + 2 * Sc * self.f[:r]
+        C2 = Bk + 2 * S[:, None] * self.f[:r]
         if has_s1:
-            C2 += 2 * S1c * self.step[L1, :r]
+            C2 += 2 * S1[:, None] * self.step[L1, :r]
         out[2] += (Bk * C2) @ self.powers[2 * n0:2 * n1:2, :r].T
-        # ||w||^2: (r^n b)^T G (r^n b) and the cross terms 2 s G F_n . r^n b (+ the same for s1)
+        # ||w||^2: (r^n b)^T G (r^n b)
         P = r * (r + 1) // 2
         if P <= len(self.pair_i):
             i, k, w = self._pairs(r)
@@ -224,17 +225,29 @@ class BlockPlant:
         else:
             Rb = self.powers[n0:n1, :r] * Bk[:, None, :]  # (k, n, modes): r^n b
             out[3] += np.einsum("knr,knr->kn", Rb @ self.G[:r, :r], Rb)
-        out[3] += (2 * Sc * Bk) @ self.step_cross[n0:n1, :r].T
-        if has_s1:  # the earlier step: its tables at n + L1
+        if has_s1:
+            # the earlier step s1 F_{n+L1}: the same columns of step_all at n + L1, with
+            # G F_{n+L1} . r^n b = step_cross[n + L1] . (r^-L1 b); one product over the rows
+            # every block needs, then each block's rows (n + L1)
+            a1, b1 = int(L1.min()), int(L1.max())
+            C1 = self._step_coefficients(U2, S1, 2 * S1[:, None] * Bk / self.powers[L1, :r])
+            Y = (C1.reshape(4 * K, 6 + r) @ self.step_all[n0 + a1:n1 + b1, :6 + r].T).reshape(4, K, -1)
+            out += Y[:, np.arange(K)[:, None], (L1 - a1)[:, None] + np.arange(Lmax)]
             later = L1[:, None] + np.arange(n0, n1)  # (k, n): samples since the earlier step
-            Tl = self.step_scalars[later]  # (k, n, 6)
-            out += self._step_rows(U2, S1)[..., None] * Tl[..., :4].transpose(2, 0, 1)
-            out[2:] += (S1 * S1)[:, None] * Tl[..., 4:].transpose(2, 0, 1)
-            # G F_{n+L1} . r^n b = step_cross[n + L1] . (r^-L1 b)
-            out[3] += np.einsum("knr,kr->kn", self.step_cross[later, :r], 2 * S1c * Bk / self.powers[L1, :r])
             out[2:] += 2 * (S * S1)[:, None] * self.step_pairs[np.arange(n0, n1), later].transpose(2, 0, 1)
         out += self._rest_rows(U)[..., None]
         return out
+
+    def _step_coefficients(self, U2: np.ndarray, S: np.ndarray, cross: np.ndarray) -> np.ndarray:
+        """(4, k, 6 + r): a step S's coefficients on the columns of ``step_all`` in the four rows; ``cross``
+        (k, r) those of its G F . r^n b (in ||w||^2)."""
+        K, r = cross.shape
+        C = np.zeros((4, K, 6 + r))
+        C[0, :, 0] = C[1, :, 1] = S
+        C[2, :, 2] = C[3, :, 3] = U2 * S
+        C[2, :, 4] = C[3, :, 5] = S * S
+        C[3, :, 6:] = cross
+        return C
 
     def _kept1(self, c: np.ndarray, floor: float) -> int:
         """Number of leading modes of c (one block) that hold every mode above ``floor`` (at least 1)."""
@@ -287,10 +300,6 @@ class BlockPlant:
             return self.pair_i[:P], self.pair_k[:P], self.pair_weight[:P]
         i, k = np.tril_indices(m)
         return i, k, np.where(i == k, 1.0, 2.0) * self.G[i, k]
-
-    def _step_rows(self, U2: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """(4, k): a step S's coefficients on (int k, u(1), <f, .>, <G f, .>) of F_n in the four rows."""
-        return np.stack([S, S, U2 * S, U2 * S])
 
     def _rest_rows(self, U: np.ndarray) -> np.ndarray:
         """(4, k): the rows at the rest state U f."""
