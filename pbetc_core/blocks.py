@@ -97,9 +97,29 @@ class BlockPlant:
         self.pair_i, self.pair_k = i, k
         self.pair_weight = np.where(i == k, 1.0, 2.0) * G[i, k]  # z^T G z = sum over pairs of weight z_i z_k
         self.pair_powers = np.exp(np.outer(np.arange(self.head + 1), self.log_r[i] + self.log_r[k]))
+        self._long_tables(G)
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
+
+    def _long_tables(self, G: np.ndarray) -> None:
+        """The step F_n's functionals, ||F_n||^2, F_n^T G F_n (``long_scalars``) and (G F_n)_k r_k^n for
+        the first TAIL_MODES modes (``long_cross``) for n < long_end = head + 1 + TAIL_LENGTH: the tail
+        keeps the last input step apart from the older deviation, whose few modes it evaluates.
+        Rows n <= 2 head are those of the head's tables; later ones use the modes of F_n above
+        1e-30 of ||f|| at n = 2 head (the others are below rounding from there on)."""
+        self.long_end = self.head + 1 + self.TAIL_LENGTH
+        near = len(self.powers)
+        n = np.arange(near, self.long_end)
+        peak = np.abs(self.f) * np.exp(self.log_r * (near if not self.growing else self.long_end))
+        M = max(self.TAIL_MODES, self._kept(peak, 1e-30 * self.f_norm))
+        Fn = np.exp(np.outer(n, self.log_r[:M])) * self.f[:M]
+        GFn = Fn @ G[:M, :M]
+        far = np.column_stack([Fn @ self.lin[:M], np.einsum("ij,ij->i", Fn, Fn), np.einsum("ij,ij->i", GFn, Fn)])
+        self.long_scalars = np.concatenate([self.step_scalars, far])
+        T = min(self.TAIL_MODES, len(self.f))
+        far_cross = GFn[:, :T] * np.exp(np.outer(n, self.log_r[:T]))
+        self.long_cross = np.concatenate([self.step_cross[:, :T], far_cross])
 
     HEAD_PAIR_MODES = 64
     """The head tabulates (r_i r_k)^n for pairs of this many modes (more kept modes: computed directly)."""
@@ -154,12 +174,14 @@ class BlockPlant:
             self._head1(out[:, : mid - lo], U, b, s1, L1, s, lo, floor)
             at, lo = mid - lo, mid
         if lo < hi:
-            E = b + s * self.f
-            if s1:
-                E += s1 * self.step[L1]
+            E = b + s1 * self.step[L1] if s1 else b  # the older deviation; the step s f apart
             while lo < hi:  # segments [lo, 2 lo) (at least 1024 long): later ones keep fewer modes
                 end = min(hi, max(2 * lo, lo + 1024), lo + self.TAIL_LENGTH)
-                self._direct1(out[:, at:at + end - lo], U, E, lo, floor)
+                if lo < self.long_end < end:
+                    end = self.long_end
+                if s and end > self.long_end:  # past the step's tables: merge it
+                    E, s = E + s * self.f, 0.0
+                self._direct1(out[:, at:at + end - lo], U, E, s, lo, floor)
                 at, lo = at + end - lo, end
         return out
 
@@ -177,8 +199,8 @@ class BlockPlant:
         longer = np.flatnonzero(L > self.head)
         if longer.size:
             Bl, S1l, Sl = B[longer], S1[longer], S[longer]
-            E = Bl + S1l[:, None] * self.step[L1[longer]] + Sl[:, None] * self.f
-            rows[:, longer, self.head:] = self._direct(U[longer], E, self.head + 1, Lmax - self.head,
+            E = Bl + S1l[:, None] * self.step[L1[longer]]
+            rows[:, longer, self.head:] = self._direct(U[longer], E, Sl, self.head + 1, Lmax - self.head,
                                                        self._floor(U[longer], Bl, S1l, Sl))
         return rows[:, np.arange(Lmax) < L[:, None]]
 
@@ -327,50 +349,79 @@ class BlockPlant:
         pairs = table[2 * M:2 * M + m * (m + 1) // 2, :L] if m <= Mp else None
         return table[:m, :L], table[M:M + m, :L], pairs
 
-    def _direct(self, U: np.ndarray, E: np.ndarray, lo: int, L: int, floor: np.ndarray) -> np.ndarray:
-        """Rows (4, k, n) for deviations E[k] at samples lo <= n < lo + L, L <= TAIL_LENGTH.
+    def _direct(self, U: np.ndarray, E: np.ndarray, S: np.ndarray, lo: int, L: int,
+                floor: np.ndarray) -> np.ndarray:
+        """Rows (4, k, n) for blocks k with the older deviation E[k] and the step S[k] f at samples
+        lo <= n < lo + L <= long_end, L <= TAIL_LENGTH, lo > head.
 
-        Past the head few modes are left: with c = r^lo e on the m kept modes, the
-        deviation at n = lo + j is R_j = c r^j, the rows are lin . R_j (int k u, u(1), the
-        cross terms with U f), sum_i c_i^2 r_i^{2j} (||u||^2) and R_j^T G R_j (||w||^2 =
-        z^T G z), the last as sum over pairs of c_i c_k (r_i r_k)^j when m is small.
+        Past the head few modes of the older part are left: with c = r^lo e on its m
+        kept modes, r^n e at n = lo + j is R_j = c r^j, whose terms are lin . R_j (int k u,
+        u(1), the cross terms with U f), sum_i c_i^2 r_i^{2j} (||u||^2) and R_j^T G R_j
+        (||w||^2 = z^T G z; a sum over pairs of c_i c_k (r_i r_k)^j when m is small). The step
+        S F_n: its own terms and those with R_j from the long tables, or merged into E when
+        E has more modes than the tables.
         """
         K = len(U)
         c = E * np.exp(self.log_r * lo)  # r^lo e
-        m = max(1, self._kept((np.abs(c) * self.tail_peak(L) / (floor[:, None] + 1e-300)).max(axis=0), 1.0))
+        m = max(1, self._kept((np.abs(c) * self.tail_peak(L) > floor[:, None]).any(axis=0), 0.5))
+        if m > self.long_cross.shape[1] and S.any():
+            return self._direct(U, E + S[:, None] * self.f, np.zeros(K), lo, L, floor)
         c = c[:, :m]
         lin, square, pairs = self._tail_table(m, L)
+        U2 = 2 * U
         C = self.lin[:m].T[:, None, :] * c  # (4, k, m)
-        C[2:] *= 2 * U[:, None]
+        C[2:] *= U2[:, None]
         out = (C.reshape(4 * K, m) @ lin).reshape(4, K, L)
-        out[2] += (c * c) @ square
+        C2 = c * c
         if pairs is not None:
             i, k, w = self._pairs(m)
             out[3] += (w * c[:, i] * c[:, k]) @ pairs
         else:
             R = c[:, None, :] * lin.T  # (k, j, modes)
             out[3] += np.einsum("kjm,kjm->kj", R @ self.G[:m, :m], R)
+        if S.any():  # the step: S F_n . r^n e = sum_i (S f_i r_i^lo c_i) r_i^{2j}, its functionals, G F_n . r^n e
+            C2 += 2 * S[:, None] * self.f[:m] * np.exp(self.log_r[:m] * lo) * c
+            out += (self._step_coefficients(U2, S, 2 * S[:, None] * E[:, :m]).reshape(4 * K, 6 + m)
+                    @ np.column_stack([self.long_scalars[lo:lo + L], self.long_cross[lo:lo + L, :m]]).T
+                    ).reshape(4, K, L)
+        out[2] += C2 @ square
         out += self._rest_rows(U)[..., None]
         return out
 
-    def _direct1(self, out: np.ndarray, U: float, E: np.ndarray, lo: int, floor: float) -> None:
+    def _direct1(self, out: np.ndarray, U: float, E: np.ndarray, s: float, lo: int, floor: float) -> None:
         """:meth:`_direct` for one block, into ``out`` (4, L)."""
         L = out.shape[1]
         c = E * np.exp(self.log_r * lo)  # r^lo e
         m = self._kept1(c * self.tail_peak(L), floor + 1e-300)
+        if s and m > self.long_cross.shape[1]:
+            self._direct1(out, U, E + s * self.f, 0.0, lo, floor)
+            return
         c = c[:m]
         lin, square, pairs = self._tail_table(m, L)
+        U2 = 2 * U
         C = self.lin[:m].T * c
-        C[2:] *= 2 * U
+        C[2:] *= U2
         np.matmul(C, lin, out=out)
-        out[2] += (c * c) @ square
+        c2 = c * c
         if pairs is not None:
             i, k, w = self._pairs(m)
             out[3] += (w * c[i] * c[k]) @ pairs
         else:
             R = lin.T * c  # (j, modes)
             out[3] += np.einsum("jm,jm->j", R @ self.G[:m, :m], R)
-        out += (self.rest * np.array([U, U, U * U, U * U]))[:, None]
+        k0, p0, f0, w0 = self.rest
+        UU = U * U
+        if s:
+            c2 += 2 * s * self.f[:m] * np.exp(self.log_r[:m] * lo) * c
+            coef = np.array([[s, 0.0, 0.0, 0.0, 0.0, 0.0, U * k0], [0.0, s, 0.0, 0.0, 0.0, 0.0, U * p0],
+                             [0.0, 0.0, U2 * s, 0.0, s * s, 0.0, UU * f0],
+                             [0.0, 0.0, 0.0, U2 * s, 0.0, s * s, UU * w0]])
+            out += coef[:, :6] @ self.long_scalars[lo:lo + L].T
+            out[3] += (2 * s * E[:m]) @ self.long_cross[lo:lo + L, :m].T
+            out += coef[:, 6:]
+        else:
+            out += (self.rest * np.array([U, U, UU, UU]))[:, None]
+        out[2] += c2 @ square
 
     def tail_peak(self, L: int) -> Any:
         """max over 0 <= j < L of r_i^j: 1 for decaying modes, r_i^(L-1) for growing ones."""
