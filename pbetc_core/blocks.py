@@ -169,14 +169,17 @@ class BlockPlant:
         out = np.empty((4, hi - lo))
         at = 0
         floor = ROUNDING * ((abs(U) + abs(s1) + abs(s)) * self.f_norm + math.sqrt(float(b @ b)))
-        if lo <= self.head:
+        # the head keeps the earlier step s1 apart; without one (or once it is merged) the older
+        # deviation and the step s are evaluated as past the head, from the long tables
+        if lo <= self.head and (s1 or self._kept1(b * self.powers[lo] * self.tail_peak(hi - lo), floor + 1e-300)
+                                > self.long_cross.shape[1]):
             mid = min(hi, self.head + 1)
             self._head1(out[:, : mid - lo], U, b, s1, L1, s, lo, floor)
             at, lo = mid - lo, mid
         if lo < hi:
             E = b + s1 * self.step[L1] if s1 else b  # the older deviation; the step s f apart
-            while lo < hi:  # segments [lo, 2 lo) (at least 1024 long): later ones keep fewer modes
-                end = min(hi, max(2 * lo, lo + 1024), lo + self.TAIL_LENGTH)
+            while lo < hi:  # segments of a table's length, split where the step's tables end
+                end = min(hi, lo + self.TAIL_LENGTH)
                 if lo < self.long_end < end:
                     end = self.long_end
                 if s and end > self.long_end:  # past the step's tables: merge it
