@@ -30,7 +30,9 @@ and consumption stops at the first wrong guess.
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
+import itertools
 import math
 from collections import OrderedDict
 from typing import Any, Callable
@@ -98,6 +100,9 @@ class BlockPlant:
         self.pair_weight = np.where(i == k, 1.0, 2.0) * G[i, k]  # z^T G z = sum over pairs of weight z_i z_k
         self.pair_powers = np.exp(np.outer(np.arange(self.head + 1), self.log_r[i] + self.log_r[k]))
         self._long_tables(G)
+        self.kz = np.ascontiguousarray(self.lin[:, 0])
+        self._rest_k = float(self.rest[0])
+        self._step_k: list[float] = self.long_scalars[:, 0].tolist()
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
@@ -242,9 +247,10 @@ class BlockPlant:
         if has_s1:
             C2 += 2 * S1[:, None] * self.step[L1, :r]
         out[2] += (Bk * C2) @ self.powers[2 * n0:2 * n1:2, :r].T
-        # ||w||^2: (r^n b)^T G (r^n b)
+        # ||w||^2: (r^n b)^T G (r^n b): over pairs (r_i r_k)^n when the block is long enough for their
+        # coefficients to pay off, else formed sample by sample
         P = r * (r + 1) // 2
-        if P <= len(self.pair_i):
+        if P <= len(self.pair_i) and Lmax > r:
             i, k, w = self._pairs(r)
             out[3] += (w * Bk[:, i] * Bk[:, k]) @ self.pair_powers[n0:n1, :P].T
         else:
@@ -302,7 +308,7 @@ class BlockPlant:
             c2 += 2 * s1 * self.step[L1, :r]
         out[2] += (bk * c2) @ self.powers[2 * n0:2 * n1:2, :r].T
         P = r * (r + 1) // 2
-        if P <= len(self.pair_i):
+        if P <= len(self.pair_i) and n1 - n0 > r:
             i, k, w = self._pairs(r)
             out[3] += (w * bk[i] * bk[k]) @ self.pair_powers[n0:n1, :P].T
         else:
@@ -443,12 +449,14 @@ class BlockPlant:
         """
         start, U, b, s1, L1, s = block
         if L + L1 < len(self.powers):  # r^L (b + s1 F_L1) = r^L b + s1 F_{L+L1}, from the tables
-            older = self.powers[L] * b + s1 * self.step[L + L1]
+            older = self.powers[L] * b
+            if s1:
+                older += s1 * self.step[L + L1]
         else:
-            older = self.decay(b + s1 * self.step[L1], L)
-        if U_new is None:
-            step_k = self.step_scalars[L, 0] if L < len(self.powers) else float(self.lin[:, 0] @ self.decay(self.f, L))
-            U_new = U * float(self.rest[0]) + float(self.lin[:, 0] @ older) + s * step_k
+            older = self.decay(b + s1 * self.step[L1] if s1 else b, L)
+        if U_new is None:  # int k u = U k.f + k.(r^L older) + s k.F_L
+            step_k = self._step_k[L] if L < self.long_end else float(self.kz @ self.decay(self.f, L))
+            U_new = U * self._rest_k + float(self.kz @ older) + s * step_k
         if L <= self.head:
             return (start + L, U_new, older, s, L, U - U_new)
         return (start + L, U_new, older + s * self.decay(self.f, L), 0.0, 0, U - U_new)
@@ -518,7 +526,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
                 U_, B_, S1_, L1_, S_ = (np.array([c[i] for c in chain]) for i in range(1, 6))
                 more = bp.evaluate_many(U_, B_, S1_, L1_, S_, np.array(lengths))
                 out = np.concatenate([out, more], axis=1)
-                ends = list(np.cumsum([hi - k] + lengths))
+                ends = list(itertools.accumulate([hi - k] + lengths))
                 out[0, np.array(ends[:-1]) - 1] = [c[1] for c in chain]  # int k u at each guessed event: the next input
         ku, u1, nu2, nw2 = out
         first = start + lo
@@ -529,7 +537,8 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
         if len(ends) > 1:
             ahead = min(2 * ahead, max_ahead) if res.consumed == ends[-1] else max(2, ahead // 2)
         # the block holding the last consumed sample (a guessed event sample ends its block)
-        block = next(c for i, c in enumerate(blocks) if i + 1 == len(blocks) or blocks[i + 1][0] >= last)
+        if len(blocks) > 1:
+            block = blocks[bisect.bisect_left([c[0] for c in blocks], last, 1) - 1]
         k = last - block[0]
         if res.event:
             after = trigger.expected_interval()
