@@ -489,7 +489,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
     U = trigger.U
     block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
     k = 0  # samples of the block consumed
-    guess, ahead, growth = head, 8, 1.0
+    guess, ahead = head, 8
     while block[0] + k < n_samples:
         start = block[0]
         left = n_samples - start
@@ -508,7 +508,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
         before = trigger.expected_interval() if known is not None and hi < left else None
         if known is not None and before is not None and ahead > 1 and math.isfinite(before):
             lengths: list[int] = []
-            when, at, interval = known, start + hi, before
+            when, at, interval, growth = known, start + hi, before, trigger.interval_growth()
             while len(lengths) < ahead - 1:  # guessed event samples: the interval, growing as lately
                 interval *= growth
                 when += interval
@@ -541,9 +541,6 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
             block = blocks[bisect.bisect_left([c[0] for c in blocks], last, 1) - 1]
         k = last - block[0]
         if res.event:
-            after = trigger.expected_interval()
-            if before is not None and after is not None and math.isfinite(after) and res.events:
-                growth = (after / before) ** (1.0 / len(res.events)) if before > 0 and after > 0 else 1.0
             block = bp.next_block(block, k, trigger.U)
             guess = k + k // 16 + 16
             k = 0

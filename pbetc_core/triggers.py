@@ -86,6 +86,10 @@ class EventTrigger:
         """A guess of the interval after the next event, for engines that evaluate blocks ahead (else None)."""
         return None
 
+    def interval_growth(self) -> float:
+        """How the intervals grew lately (the ratio of the last two), for engines that guess ahead; 1 if unknown."""
+        return 1.0
+
     def start(self, s0: Samples) -> float:
         U = self.state.start(s0)
         self.events = [(self.state.t, U)]
@@ -219,6 +223,7 @@ class PerformanceBarrierSTC(EventTrigger):
         super().__init__(design, c, robust)
         self.scheduled = 0.0
         self.interval: float | None = None
+        self.previous_interval: float | None = None
         self._lam_max = design.plant.lam_max  # the design (and its plant) is immutable
 
     def self_trigger_interval(self, nu2: float, m: float, W: float) -> float:
@@ -243,8 +248,15 @@ class PerformanceBarrierSTC(EventTrigger):
         """The last scheduled interval (the schedule changes slowly; :meth:`process` checks every guess)."""
         return self.interval
 
+    def interval_growth(self) -> float:
+        last, previous = self.interval, self.previous_interval
+        if last is None or previous is None or not (0 < previous < math.inf and 0 < last < math.inf):
+            return 1.0
+        return last / previous
+
     def _on_event(self, s: Samples, index: int) -> None:
         base = self.state.t if len(self.events) == 1 else self.scheduled
+        self.previous_interval = self.interval
         self.interval = self.self_trigger_interval(float(s.nu2[index]), self.state.m, self.state.W)
         self.scheduled = base + self.interval
 
@@ -267,7 +279,7 @@ class PerformanceBarrierSTC(EventTrigger):
         t = s.t[last].tolist()
         before = s.t[np.maximum(last - 1, 0)].tolist()
         nu2, m_at, W_at, ku = (a[last].tolist() for a in (s.nu2, m, W, s.ku))
-        scheduled, interval = self.scheduled, self.interval
+        scheduled, interval, previous = self.scheduled, self.interval, self.previous_interval
         decided, start = 0, 0
         for i, end in enumerate(ends):
             threshold = self._threshold(scheduled)
@@ -275,12 +287,12 @@ class PerformanceBarrierSTC(EventTrigger):
                 break
             self.events.append((t[i], ku[i]))
             events.append(end - 1)
-            interval = self.self_trigger_interval(nu2[i], m_at[i], W_at[i])
+            previous, interval = interval, self.self_trigger_interval(nu2[i], m_at[i], W_at[i])
             scheduled = scheduled + interval
             decided, start = i + 1, end
         if decided:
             self.state.commit(s, ends[decided - 1] - 1, m, W, g, update=True)
-            self.scheduled, self.interval = scheduled, interval
+            self.scheduled, self.interval, self.previous_interval = scheduled, interval, previous
         return decided
 
 
