@@ -32,6 +32,14 @@ from .codec import (
     stamp_to_nanoseconds,
     stamp_to_seconds,
 )
+from .telemetry import (
+    CURVE_FRAME,
+    TELEMETRY_FRAME,
+    decode_curve,
+    decode_vector,
+    encode_curve,
+    encode_vector,
+)
 
 # rmw enum values (rmw/types.h), as rosbag2 wrote them up to metadata version 8.
 _HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2}
@@ -117,6 +125,22 @@ class Topic:
 
         return schema_text(self.type_name)
 
+    @property
+    def relative(self) -> bool:
+        """A relative name (no leading ``/``): it resolves in the node's namespace (``-r __ns:=/line_a``)."""
+        return not self.name.startswith("/")
+
+    def resolved(self, namespace: str = "/") -> str:
+        """The fully qualified name in ``namespace``, as rcl resolves it (absolute names are unchanged)."""
+        if not self.relative:
+            return self.name
+        return f"{namespace.rstrip('/')}/{self.name}"
+
+    def matches(self, name: str) -> bool:
+        """Whether a fully qualified name (from a bag or the graph) is this topic, in any namespace for a
+        relative one."""
+        return name == self.name if not self.relative else name.endswith(f"/{self.name}")
+
 
 # pbetc topics are relative names, so that `--ros-args -r __ns:=/line_a` namespaces a whole loop;
 # /clock and /diagnostics are global, as ROS convention has them.
@@ -139,23 +163,28 @@ CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock", Qos("best_effort", "keep_last
 DIAGNOSTICS = Topic(
     "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", Qos("reliable", "keep_last", 10, "volatile")
 )
-ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, APPLIED_INPUT, CLOCK, DIAGNOSTICS)
 
+# -- telemetry: plottable series the monitor publishes at ``telemetry.rate`` Hz of simulation time
+# (msg_schemas/README.md, "Telemetry"). Relative names, so a node's namespace applies to them.
+# TRANSIENT_LOCAL with a deep history: a recorder or viewer whose subscription matches after the first
+# messages (discovery is slower than the loop's start) still gets them.
+TELEMETRY_QOS = Qos("reliable", "keep_last", 1000, "transient_local")
+TELEMETRY_LYAPUNOV = Topic("pbetc/telemetry/lyapunov", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = V(t), y = e^{-b* t} V0 (the barrier), z = W(t), recomputed by the monitor (abx), (hhf), (aacbnmh)."""
+TELEMETRY_TRIGGER = Topic("pbetc/telemetry/trigger", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = m(t), y = W(t), z = V(t) as the trigger reported them on /diagnostics (one message per trigger status)."""
+TELEMETRY_INPUT = Topic("pbetc/telemetry/input", "geometry_msgs/msg/Vector3Stamped", TELEMETRY_QOS)
+"""x = U(t), the held boundary input; y = updates so far (t = 0 included); z = t_j of the last update."""
+TELEMETRY_PROFILE = Topic("pbetc/telemetry/profile", "visualization_msgs/msg/Marker", TELEMETRY_QOS)
+"""u(x, t) as a LINE_STRIP through (x_i, u(x_i, t), 0)."""
+TELEMETRY_TOPICS: tuple[Topic, ...] = (TELEMETRY_LYAPUNOV, TELEMETRY_TRIGGER, TELEMETRY_INPUT, TELEMETRY_PROFILE)
 
-def resolved(topic: Topic, namespace: str = "/") -> str:
-    """The fully qualified name of ``topic`` for a node in ``namespace`` (what a bag records)."""
-    if topic.name.startswith("/"):
-        return topic.name
-    return f"{namespace.rstrip('/')}/{topic.name}"
+ALL_TOPICS: tuple[Topic, ...] = (PROFILE, BOUNDARY_INPUT, APPLIED_INPUT, CLOCK, DIAGNOSTICS) + TELEMETRY_TOPICS
 
 
 def topic_of(resolved_name: str) -> Topic | None:
     """The contract topic a fully qualified name (``/line_a/pbetc/profile``, ``/clock``) stands for."""
-    for topic in ALL_TOPICS:
-        if resolved_name == topic.name or (not topic.name.startswith("/")
-                                           and resolved_name.endswith("/" + topic.name)):
-            return topic
-    return None
+    return next((topic for topic in ALL_TOPICS if topic.matches(resolved_name)), None)
 
 
 def status_name(fully_qualified_node_name: str) -> str:
@@ -177,6 +206,7 @@ __all__ = [
     "BoundaryInput",
     "MAX_EXACT_INTEGER",
     "CLOCK",
+    "CURVE_FRAME",
     "DIAGNOSTICS",
     "LEVEL_ERROR",
     "LEVEL_OK",
@@ -189,15 +219,25 @@ __all__ = [
     "Qos",
     "RateLimitedWarner",
     "StreamChecker",
+    "TELEMETRY_FRAME",
+    "TELEMETRY_INPUT",
+    "TELEMETRY_LYAPUNOV",
+    "TELEMETRY_PROFILE",
+    "TELEMETRY_QOS",
+    "TELEMETRY_TOPICS",
+    "TELEMETRY_TRIGGER",
     "Topic",
     "decode_boundary_input",
+    "decode_curve",
     "decode_profile",
     "decode_status",
+    "decode_vector",
     "encode_boundary_input",
+    "encode_curve",
     "encode_profile",
     "encode_status",
+    "encode_vector",
     "peer_status_name",
-    "resolved",
     "seconds_to_stamp",
     "status_name",
     "topic_of",

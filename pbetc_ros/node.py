@@ -74,7 +74,7 @@ class PbetcNode(Node):
 
     def resolved(self, topic: ms.Topic) -> str:
         """The fully qualified name this node uses for ``topic``."""
-        return ms.resolved(topic, self.get_namespace())
+        return topic.resolved(self.get_namespace())
 
     def shutdown(self) -> None:
         if self.loop["summary_file"]:
