@@ -14,15 +14,19 @@ import numpy as np
 
 import msg_schemas as ms
 from pbetc_core.config import Config
-from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals
+from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
 from pbetc_core.model import Grid
 from pbetc_core.simulate import dwell_statistics
 from pbetc_core.validation import ParameterError
 
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, bag_info, decode, read_messages
 
-__all__ = ["BagAnalysis", "TopicStats", "TelemetryAnalysis", "analyze_bag", "plot_analysis", "print_analysis"]
+__all__ = ["BagAnalysis", "TopicStats", "TelemetryAnalysis", "analyze_bag", "plot_analysis", "print_analysis",
+           "NETWORK_KEY"]
 _TRACE_POINTS = 5000
+NETWORK_KEY = "pbetc/network"
+"""custom_data key of a bag recorded in the network lab: the impairment spec, seed, hosts and real-time
+factor as JSON (``pbetc_ros.lab.LabLoop.recorder_params``)."""
 
 
 class TopicStats(TypedDict):
@@ -51,7 +55,10 @@ class BagAnalysis(TypedDict, total=False):
     barrier_respected: bool | None
     barrier_note: str | None
     max_V_over_barrier: float | None
+    max_V_over_barrier_t: float | None  # simulation time of the worst ratio
+    network: dict[str, Any] | None  # the lab's spec and seed (custom_data NETWORK_KEY), None off the lab
     profile_gaps: int
+    epochs: int  # trigger epochs seen (a networked bag: V and W recomputed with the applied inputs)
     resends: int  # boundary-input messages that repeated an update already recorded
     traces: dict[str, Any]
     telemetry: TelemetryAnalysis
@@ -99,6 +106,8 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     inputs: list[tuple[int, float, int]] = []
     seen: set[tuple[int, int]] = set()  # (epoch, j): a resend is the same update again
     resends = 0
+    acks: dict[tuple[int, int], tuple[int, float]] = {}  # (epoch, j) -> (applied at, ns; U), from pbetc/applied_input
+    epoch_first: dict[int, int] = {}  # epoch -> its first decision's stamp (ns): where its barrier starts
     rejected: dict[str, int] = {}
     telemetry = _TelemetryCollector()
     for msg in read_messages(bag_path):
@@ -122,6 +131,10 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
                 else:
                     seen.add(inp.key)
                     inputs.append((t_ns, inp.U, inp.j))
+                    epoch_first[inp.epoch] = min(epoch_first.get(inp.epoch, t_ns), t_ns)
+            elif topic is ms.APPLIED_INPUT:
+                ack = ms.decode_boundary_input(obj)
+                acks[ack.key] = (t_ns, ack.U)
             else:
                 telemetry.add(msg.topic, obj)
         except ms.DecodeError as exc:
@@ -153,6 +166,7 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
         "profile_every": every, "rejected": rejected, "barrier_respected": None, "barrier_note": None,
         "resends": resends,
         "profile_gaps": int(np.count_nonzero(np.diff(p_t) > 1.5 * period)) if period else 0,
+        "network": _network(custom),
     }
     idx = _decimate(len(p_t))
     traces: dict[str, Any] = {"t": p_t[idx].tolist(), "norm_u": norm_u[idx].tolist(),
@@ -177,13 +191,20 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             tracker = PerformanceTracker(design, cfg.effective_c, strategy.robust)
             S = F(p_t, profiles)
             updates = {t for t, _, _ in inputs}
-            V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
+            if acks:  # a networked loop: the inputs act from when the plant applied them, barriers per epoch
+                V, W = _recompute_networked(tracker, S, p_ns, acks, epoch_first)
+                result["epochs"] = len(epoch_first)
+            else:
+                V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
             barrier = tracker.state.barrier(p_t)
             violated = bool(np.any(tracker.state.above_barrier(p_t, W)))
             traces.update(V=V[idx].tolist(), W=W[idx].tolist(), barrier=barrier[idx].tolist())
             telemetry.compare(p_ns, V)
             result["barrier_respected"] = not violated
-            result["max_V_over_barrier"] = float(np.max(V[1:] / barrier[1:])) if len(V) > 1 else None
+            ratio = V[1:] / barrier[1:]
+            worst = int(np.argmax(ratio)) + 1 if len(V) > 1 else None
+            result["max_V_over_barrier"] = float(V[worst] / barrier[worst]) if worst is not None else None
+            result["max_V_over_barrier_t"] = float(p_t[worst]) if worst is not None else None
             unmatched = len(updates - set(p_ns.tolist()))
             if strategy.robust:
                 reason = "robust variant: W < 0 is allowed, barrier_respected is informational"
@@ -256,6 +277,44 @@ class _TelemetryCollector:
                 "offline_compared": self.compared, "max_rel_V_vs_offline": self.max_rel_V}
 
 
+def _recompute_networked(tracker: PerformanceTracker, S: Samples, p_ns: np.ndarray,
+                         acks: dict[tuple[int, int], tuple[int, float]],
+                         epoch_first: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """V and W as the monitor computes them: m integrated with the input the plant applied from each
+    acknowledged sample on (pbetc/applied_input), a new barrier at the first sample of each trigger epoch."""
+    applied = np.full(len(p_ns), np.nan)
+    where = {int(t): i for i, t in enumerate(p_ns)}
+    for key in sorted(acks):  # in order of (epoch, j): the newest application at a sample wins
+        i = where.get(acks[key][0])
+        if i is not None:
+            applied[i] = acks[key][1]
+    starts = sorted(i for e, t in epoch_first.items() if e > 0 and (i := where.get(t)) is not None)
+    bounds = [0, *[i for i in starts if i > 0], len(p_ns)]
+    V, W = np.empty(len(p_ns)), np.empty(len(p_ns))
+    held = 0.0
+    for a, b in zip(bounds, bounds[1:]):
+        tracker.restart()
+        seg = applied[a:b].copy()
+        if not np.isfinite(seg[0]):
+            seg[0] = held
+        V[a:b], W[a:b], _ = tracker.observe_all(S[a:b], applied=seg)
+        held = tracker.state.U
+    return V, W
+
+
+def _network(custom: dict[str, str]) -> dict[str, Any] | None:
+    import json
+
+    text = custom.get(NETWORK_KEY)
+    if not text:
+        return None
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {"unreadable": text}
+    return doc if isinstance(doc, dict) else {"unreadable": text}
+
+
 def print_analysis(result: BagAnalysis, bag: str) -> None:
     """The analysis as ``pbetc analyze`` prints it."""
     def num(key: str, fmt: str) -> str:
@@ -275,6 +334,13 @@ def print_analysis(result: BagAnalysis, bag: str) -> None:
     held = result.get("barrier_respected")
     print(f"  barrier (V and W recomputed offline): {'respected' if held else 'VIOLATED' if held is False else 'n/a'}"
           + (f" ({result['barrier_note']})" if result.get("barrier_note") else ""))
+    if result.get("max_V_over_barrier") is not None:
+        print(f"  worst V/barrier {num('max_V_over_barrier', '.6f')} at t = {num('max_V_over_barrier_t', '.3f')} s")
+    net = result.get("network")
+    if net is not None:
+        links = "; ".join(net.get("links") or []) or "all ideal"
+        print(f"  recorded in the network lab: seed {net.get('seed')}, links {links}, real-time factor "
+              f"{net.get('real_time_factor')}, hosts {net.get('hosts')}")
     tel = result.get("telemetry")
     if tel and tel["topics"]:
         rates = ", ".join(f"{k} {tel['counts'][k]} at {r:.2f} Hz" if isinstance(r := tel["rate_hz"][k], float)

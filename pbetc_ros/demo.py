@@ -6,6 +6,10 @@ process itself is a small rclpy node that watches ``/diagnostics`` to know
 when the plant has finished and the trigger and monitor have caught up.
 A node that crashed (no summary, or a non-zero exit code) is reported as
 crashed with its exit code and the tail of its log, never as zeros.
+
+With ``--hosts`` the nodes run on emulated hosts of the network lab (``pbetc_ros.lab``), the
+watcher is a status relay inside the lab, and the summary adds what the network and the loop did
+over it (``network``, ``loop_network``).
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any, TypedDict
+from typing import IO, TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 import rclpy
@@ -33,6 +37,9 @@ from . import PAPER_EXAMPLE_YAML
 from .analysis import analyze_bag
 from .launch import Graph, NodeProcess, private_domain_id
 from .summaries import NodeOutcome, status_key
+
+if TYPE_CHECKING:
+    from netlab import NetworkSpec
 
 __all__ = ["DemoSummary", "DEMO_KEYS", "FOXGLOVE_LAYOUT", "StatusWatcher", "run_graph", "live_fields", "summarize",
            "print_summary", "demo"]
@@ -89,6 +96,8 @@ class DemoBagSummary(DemoSummary, total=False):
     regular_updates: int | None
     reduction_vs_regular: float | None
     out_dir: str
+    network: dict[str, Any]  # with --hosts: per link counters, delays, bytes/s by what they carry
+    loop_network: dict[str, Any]  # with --hosts: inputs, delivery delays, open-loop time, barrier
 
 
 FOXGLOVE_LAYOUT = "docs/foxglove/pbetc_layout.json"
@@ -145,7 +154,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
               record: bool = False, compression: str = "zstd", profile_every: int = 1,
               after_start: Callable[[Graph], None] | None = None, viz: dict[str, Any] | None = None,
               on_viz_ready: Callable[[dict[str, Any]], None] | None = None,
-              live: Callable[[float, dict[str, Any]], None] | None = None) -> dict[str, Any]:
+              live: Callable[[float, dict[str, Any]], None] | None = None,
+              network: NetworkSpec | None = None) -> dict[str, Any]:
     """Run one closed loop over DDS; returns each node's summary by name (None if it wrote none),
     ``outcomes`` (exit code, summary, log tail per node), ``codes``, ``wall_s``, ``domain_id``.
 
@@ -160,6 +170,9 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     t = 0 input in 4 of 6 runs: the start handshake does not cover trigger-recorder matching.) A viz node
     that cannot listen raises ParameterError with its message.
     ``live(fraction, fields)``: called while waiting for the horizon with :func:`live_fields`.
+    ``network``: run every node on its emulated host of a network lab with these impairments
+    (:class:`pbetc_ros.lab.LabLoop`; raises ``netlab.LabUnavailable`` before starting anything
+    where no lab can run); the result then has ``network`` (spec, hosts, switch counters).
     """
     params: dict[str, Any] = {"trigger.strategy": strategy, "loop.horizon": float(horizon),
                               "loop.real_time_factor": float(real_time_factor)}
@@ -168,8 +181,15 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
     if sensor_period:
         params["loop.sensor_period"] = float(sensor_period)
     params.update(extra or {})
-    graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params)
-    watcher = StatusWatcher(graph.domain_id)
+    loop = _start_lab(out, network, real_time_factor, record) if network is not None else None
+    try:
+        graph = Graph(out, params_file, domain_id if domain_id is not None else private_domain_id(), params,
+                      placement=loop)
+        watcher: Any = loop.watcher(graph.env) if loop is not None else StatusWatcher(graph.domain_id)
+    except BaseException:
+        if loop is not None:
+            loop.close()
+        raise
     wall_s = None
     try:
         peers = ["trigger", "monitor"]
@@ -179,7 +199,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         if record:
             recorder = graph.start("recorder", **{"record.output": str(Path(out) / "bag"),
                                                   "record.compression": compression,
-                                                  "record.profile_every": int(profile_every)})
+                                                  "record.profile_every": int(profile_every),
+                                                  **(loop.recorder_params() if loop is not None else {})})
             peers.append("recorder")
         monitor = graph.start("monitor")
         trigger = graph.start("trigger")
@@ -187,6 +208,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         nodes = (monitor, trigger, plant) + ((recorder,) if recorder else ())
         watcher.wait(lambda: watcher.values("pbetc/plant").get("profile_messages_sent", 0) > 0, 60.0,
                      "the plant to start (discovery of trigger and monitor)", nodes)
+        if loop is not None:
+            loop.clock_started()
         if after_start is not None:
             after_start(graph)
         t0 = time.monotonic()
@@ -203,6 +226,8 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             return bool(v.get("finished"))
 
         watcher.wait(finished, wall * 3 + 60.0, "the plant to reach the horizon", (plant,))
+        if loop is not None:
+            loop.loop_finished()
         sent = int(watcher.values("pbetc/plant")["profile_messages_sent"])
 
         def caught_up() -> bool:
@@ -225,12 +250,18 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
         try:
             codes = graph.stop()
         finally:
-            watcher.close()
+            try:
+                watcher.close()
+            finally:
+                if loop is not None:
+                    loop.close()
     outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
     result: dict[str, Any] = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id, "outcomes": outcomes,
                               **{name: o["summary"] for name, o in outcomes.items()}}
     if record:
         result["bag"] = str(Path(out) / "bag")
+    if loop is not None:
+        result["network"] = loop.result()
     return result
 
 
@@ -262,6 +293,13 @@ def live_fields(watcher: StatusWatcher, horizon: float, first: tuple[float, floa
             "V/barrier": f"{V / barrier:.3g}" if isinstance(V, float) and isinstance(barrier, float) and barrier
             else "-",
             "lost": tv.get("lost_samples", 0)}
+
+
+def _start_lab(out: Path, network: NetworkSpec, real_time_factor: float, record: bool) -> Any:
+    """The network lab for one run (``pbetc_ros.lab``, imported only here: it needs pyroute2)."""
+    from .lab import LabLoop
+
+    return LabLoop(network, Path(out), real_time_factor).start()
 
 
 def message_sizes(nodes: int) -> dict[str, int]:
@@ -313,12 +351,22 @@ def summarize(run: dict[str, Any], horizon: float) -> DemoBagSummary:
             CLOCK: int(p["clock_messages_sent"]) * sizes["clock"] if sizes and p is not None else None},
         "exit_codes": dict(run.get("codes", {})), "crashed": _crashed(outcomes), "wall_s": run.get("wall_s"),
     }
+    bag = None
     if run.get("bag") and run.get("recorder") is not None:
-        _add_bag(out, run)
+        bag = _add_bag(out, run)
+    if run.get("network") is not None:
+        _add_network(out, run, bag)
     return out
 
 
-def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
+def _add_network(out: DemoBagSummary, run: dict[str, Any], bag: Any) -> None:
+    from .lab import loop_network_metrics, network_summary
+
+    out["network"] = network_summary(run["network"])
+    out["loop_network"] = loop_network_metrics(run, bag)
+
+
+def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> Any:
     bag = analyze_bag(run["bag"])
     topics = bag["topics"]
     prof, inp = topics.get(PROFILE), topics.get(INPUT)
@@ -335,6 +383,7 @@ def _add_bag(out: DemoBagSummary, run: dict[str, Any]) -> None:
     })
     if bag["barrier_respected"] is not None:
         out["barrier_respected"] = bool(bag["barrier_respected"])
+    return bag
 
 
 class _Fmt(dict):  # type: ignore[type-arg]
@@ -402,7 +451,47 @@ def _announce_viz(values: dict[str, Any]) -> None:
           f"(Foxglove: Open connection > Foxglove WebSocket; layout {FOXGLOVE_LAYOUT})", flush=True)
 
 
+def _announce_network(network: NetworkSpec, rtf: float) -> None:
+    links = "; ".join(spec.format() for spec in network.links) or "every link ideal"
+    print(f"pbetc demo: on emulated hosts (plant | controller: trigger | monitor: monitor, recorder), "
+          f"real-time factor {rtf:g}{' (the default for --hosts)' if rtf == 1.0 else ''}; network seed "
+          f"{network.seed}: {links}", flush=True)
+
+
+def demo_network(args: argparse.Namespace, params_file: str) -> NetworkSpec | None:
+    """The lab's impairments for ``--hosts``: the config's ``network:`` mapping, with each ``--link``
+    replacing that direction's spec and ``--seed`` the seed; None without ``--hosts``. Also resolves
+    the real-time factor: 1 on the lab (wall delays are then simulation-time delays), else 2."""
+    hosts = bool(getattr(args, "hosts", False))
+    links, seed = list(getattr(args, "link", None) or []), getattr(args, "seed", None)
+    if args.real_time_factor is None:
+        args.real_time_factor = 1.0 if hosts else 2.0
+    if not hosts:
+        if links or seed is not None:
+            raise ParameterError("--link and --seed configure the network lab: they need --hosts")
+        return None
+    if getattr(args, "foxglove", False):
+        raise ParameterError("--foxglove with --hosts: the viz node would listen inside the lab's monitor host, "
+                             "which nothing outside the lab can reach; record the run and open the bag instead")
+    from netlab import NetworkSpec
+    from netlab.spec import parse_link
+
+    from .lab import LAB_HOSTS, network_from_config
+
+    base = network_from_config(params_file) or NetworkSpec()
+    given = {spec.name: spec for spec in (parse_link(text) for text in links)}
+    merged = [given.pop(spec.name, spec) for spec in base.links] + list(given.values())
+    net = NetworkSpec.parse([spec.format() for spec in merged], seed=base.seed if seed is None else seed,
+                            hosts=LAB_HOSTS)
+    return net
+
+
 def demo(args: argparse.Namespace) -> int:
+    network = demo_network(args, str(args.config or PAPER_EXAMPLE_YAML))
+    if network is not None:
+        from .lab import require_lab
+
+        require_lab()  # no root / no namespaces: one line (LabUnavailable), before anything runs
     for ok, text in ((args.horizon > 0, f"--horizon > 0 (got {args.horizon!r})"),
                      (args.real_time_factor > 0, f"--real-time-factor > 0 (got {args.real_time_factor!r})"),
                      (args.profile_every >= 1, f"--profile-every >= 1 (got {args.profile_every!r})")):
@@ -416,20 +505,22 @@ def demo(args: argparse.Namespace) -> int:
     strategy = cfg.strategy
     cfg.scenario(sensor_period=args.sensor_period, coarse=True)  # fail here, with the CLI's message, before any process
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="pbetc-demo-"))
+    if network is not None:
+        _announce_network(network, args.real_time_factor)
     progress = Progress(enabled=False if args.quiet else None)
     viz = {"viz.port": args.foxglove_port} if args.foxglove else None
     run = run_graph(out, params_file, strategy=strategy.name, c=args.c, horizon=args.horizon,
                     real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
                     live=lambda f, fields: progress(strategy.name, f, **fields), record=not args.no_record,
                     compression=args.compression, profile_every=args.profile_every, viz=viz,
-                    on_viz_ready=_announce_viz)
+                    on_viz_ready=_announce_viz, network=network)
     progress.done()
     summary = summarize(run, args.horizon)
     if args.compare_regular and strategy.performance:
         regular = strategy.regular().name
         run_r = run_graph(out / "regular", params_file, strategy=regular, c=0.0, horizon=args.horizon,
                           real_time_factor=args.real_time_factor, sensor_period=args.sensor_period,
-                          live=lambda f, fields: progress(regular, f, **fields))
+                          live=lambda f, fields: progress(regular, f, **fields), network=network)
         progress.done()
         reg = summarize(run_r, args.horizon)
         summary.update(regular_strategy=regular, regular_updates=reg["updates"],
@@ -441,5 +532,9 @@ def demo(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, summary)
     print_summary(summary)
+    if "network" in summary:
+        from .lab import print_network_summary
+
+        print_network_summary(summary)
     print(f"  logs and node summaries in {out}")
     return 1 if summary["crashed"] or summary["lost_samples"] else 0
