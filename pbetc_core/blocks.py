@@ -30,7 +30,9 @@ and consumption stops at the first wrong guess.
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
+import itertools
 import math
 from collections import OrderedDict
 from typing import Any, Callable
@@ -49,11 +51,6 @@ Block = tuple[int, float, np.ndarray, float, int, float]
 
 ROUNDING = 1e-18
 """Modes contributing less than this, relative to the state's size, are dropped."""
-
-
-def _quadratic(R: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
-    """Row-wise R_n . R_n, or R_n^T M R_n."""
-    return np.einsum("ij,ij->i", R if M is None else R @ M, R)
 
 
 class BlockPlant:
@@ -86,17 +83,51 @@ class BlockPlant:
         self.powers = np.exp(np.outer(n, self.log_r))  # r^n
         self.step = self.powers * f  # a unit input step's deviation after n samples, F_n = r^n f
         GF = self.step @ G
-        self.step_pair_vectors = np.stack([self.step, GF], axis=1)  # [n] = F_n, G F_n
         # [n] = (int k, u(1), <f, .>, <G f, .>) of F_n, ||F_n||^2, F_n^T G F_n
         self.step_scalars = np.column_stack([self.step @ self.lin, np.einsum("ij,ij->i", self.step, self.step),
                                              np.einsum("ij,ij->i", GF, self.step)])
         # [n, p] = F_n . F_p, F_n^T G F_p for n <= head: two steps, p - n samples apart
         first = self.step[: self.head + 1]
         self.step_pairs = np.stack([first @ self.step.T, GF[: self.head + 1] @ self.step.T], axis=2)
+        self.step_rest = np.column_stack([self.step_scalars, np.ones(len(n))])  # and the rest state's 1
+        self.growing = bool(np.any(self.log_r > 0))
+        self.step_cross = GF * self.powers  # [n, k] = (G F_n)_k r_k^n: G F_n . r^n b = step_cross[n] @ b
+        self.step_all = np.column_stack([self.step_scalars, self.step_cross])
+        # pairs k <= i of the first modes, ordered by i (those of m modes come first): (r_i r_k)^n for n <= head
+        M = min(self.HEAD_PAIR_MODES, len(f))
+        i, k = np.tril_indices(M)
+        self.pair_i, self.pair_k = i, k
+        self.pair_weight = np.where(i == k, 1.0, 2.0) * G[i, k]  # z^T G z = sum over pairs of weight z_i z_k
+        self.pair_powers = np.exp(np.outer(np.arange(self.head + 1), self.log_r[i] + self.log_r[k]))
+        self._long_tables(G)
+        self.kz = np.ascontiguousarray(self.lin[:, 0])
+        self._rest_k = float(self.rest[0])
+        self._step_k: list[float] = self.long_scalars[:, 0].tolist()
         for value in vars(self).values():
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
-        self._layouts: dict[int, tuple[np.ndarray, ...]] = {}
+
+    def _long_tables(self, G: np.ndarray) -> None:
+        """The step F_n's functionals, ||F_n||^2, F_n^T G F_n (``long_scalars``) and (G F_n)_k r_k^n for
+        the first TAIL_MODES modes (``long_cross``) for n < long_end = head + 1 + TAIL_LENGTH: the tail
+        keeps the last input step apart from the older deviation, whose few modes it evaluates.
+        Rows n <= 2 head are those of the head's tables; later ones use the modes of F_n above
+        1e-30 of ||f|| at n = 2 head (the others are below rounding from there on)."""
+        self.long_end = self.head + 1 + self.TAIL_LENGTH
+        near = len(self.powers)
+        n = np.arange(near, self.long_end)
+        peak = np.abs(self.f) * np.exp(self.log_r * (near if not self.growing else self.long_end))
+        M = max(self.TAIL_MODES, self._kept(peak, 1e-30 * self.f_norm))
+        Fn = np.exp(np.outer(n, self.log_r[:M])) * self.f[:M]
+        GFn = Fn @ G[:M, :M]
+        far = np.column_stack([Fn @ self.lin[:M], np.einsum("ij,ij->i", Fn, Fn), np.einsum("ij,ij->i", GFn, Fn)])
+        self.long_scalars = np.concatenate([self.step_scalars, far])
+        T = min(self.TAIL_MODES, len(self.f))
+        far_cross = GFn[:, :T] * np.exp(np.outer(n, self.log_r[:T]))
+        self.long_cross = np.concatenate([self.step_cross[:, :T], far_cross])
+
+    HEAD_PAIR_MODES = 64
+    """The head tabulates (r_i r_k)^n for pairs of this many modes (more kept modes: computed directly)."""
 
     _cache: "OrderedDict[bytes, BlockPlant]" = OrderedDict()
     CACHE_SIZE = 4
@@ -140,21 +171,27 @@ class BlockPlant:
         input steps s (at the block's start) and s1 (L1 <= head samples earlier) and
         the older deviation b, decayed since.
         """
-        out = np.empty((4, 1, hi - lo))
+        out = np.empty((4, hi - lo))
         at = 0
-        args = (np.array([U]), b[None], np.array([s1]), np.array([L1]), np.array([s]))
-        if lo <= self.head:
+        floor = ROUNDING * ((abs(U) + abs(s1) + abs(s)) * self.f_norm + math.sqrt(float(b @ b)))
+        # the head keeps the earlier step s1 apart; without one (or once it is merged) the older
+        # deviation and the step s are evaluated as past the head, from the long tables
+        if lo <= self.head and (s1 or self._kept1(b * self.powers[lo] * self.tail_peak(hi - lo), floor + 1e-300)
+                                > self.long_cross.shape[1]):
             mid = min(hi, self.head + 1)
-            out[:, :, : mid - lo] = self._head(*args, lo, np.array([mid - lo]))
+            self._head1(out[:, : mid - lo], U, b, s1, L1, s, lo, floor)
             at, lo = mid - lo, mid
         if lo < hi:
-            E = (b + s1 * self.step[L1] + s * self.f)[None]
-            floor = self._floor(*args[:2], args[2], args[4])
-            while lo < hi:  # segments [lo, 2 lo) (at least 1024 long): later ones keep fewer modes
-                end = min(hi, max(2 * lo, lo + 1024), lo + self.TAIL_LENGTH)
-                out[:, :, at:at + end - lo] = self._direct(args[0], E, lo, end - lo, floor)
+            E = b + s1 * self.step[L1] if s1 else b  # the older deviation; the step s f apart
+            while lo < hi:  # segments of a table's length, split where the step's tables end
+                end = min(hi, lo + self.TAIL_LENGTH)
+                if lo < self.long_end < end:
+                    end = self.long_end
+                if s and end > self.long_end:  # past the step's tables: merge it
+                    E, s = E + s * self.f, 0.0
+                self._direct1(out[:, at:at + end - lo], U, E, s, lo, floor)
                 at, lo = at + end - lo, end
-        return out[:, 0]
+        return out
 
     def evaluate_many(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray,
                       L: np.ndarray) -> np.ndarray:
@@ -170,8 +207,8 @@ class BlockPlant:
         longer = np.flatnonzero(L > self.head)
         if longer.size:
             Bl, S1l, Sl = B[longer], S1[longer], S[longer]
-            E = Bl + S1l[:, None] * self.step[L1[longer]] + Sl[:, None] * self.f
-            rows[:, longer, self.head:] = self._direct(U[longer], E, self.head + 1, Lmax - self.head,
+            E = Bl + S1l[:, None] * self.step[L1[longer]]
+            rows[:, longer, self.head:] = self._direct(U[longer], E, Sl, self.head + 1, Lmax - self.head,
                                                        self._floor(U[longer], Bl, S1l, Sl))
         return rows[:, np.arange(Lmax) < L[:, None]]
 
@@ -180,98 +217,224 @@ class BlockPlant:
         size = np.sqrt(np.einsum("...j,...j->...", b, b))
         return ROUNDING * ((np.abs(U) + np.abs(s1) + np.abs(s)) * self.f_norm + size)
 
-    def _power_table(self, m: int, columns: np.ndarray) -> np.ndarray:
-        """Rows 1, r_i^n, (r_i r_k)^n (see :meth:`_tail_layout`) for m modes at sample offsets ``columns``."""
-        lin_rows, pair_rows, i, k = self._tail_layout(m)[:4]
-        rates = np.zeros(1 + m * (m + 3) // 2)
-        rates[lin_rows] = self.log_r[:m]
-        rates[pair_rows] = self.log_r[i] + self.log_r[k]
-        return np.exp(np.outer(rates, columns))
-
-    def _coefficients(self, U: np.ndarray, c: np.ndarray, m: int) -> np.ndarray:
-        """(k, 4, rows): the rows' coefficients on 1, c_i r_i^n and c_i c_k (r_i r_k)^n (z_n = U f + r^n c)."""
-        lin_rows, pair_rows, i, k, diagonal, weight = self._tail_layout(m)
-        C = np.zeros((len(U), 4, 1 + m * (m + 3) // 2))
-        C[:, :, 0] = self.rest * np.stack([U, U, U * U, U * U], axis=1)
-        C[:, :, lin_rows] = (c[:, :, None] * self.lin[:m]).transpose(0, 2, 1)
-        C[:, 2:, lin_rows] *= 2 * U[:, None, None]
-        C[:, 3, pair_rows] = weight * (c[:, i] * c[:, k])
-        C[:, 2, diagonal] = c * c
-        return C
-
     def _head(self, U: np.ndarray, B: np.ndarray, S1: np.ndarray, L1: np.ndarray, S: np.ndarray, lo: int,
               L: np.ndarray) -> np.ndarray:
         """Rows (4, k, n) for blocks k at samples lo <= n < lo + max(L) <= head + 1 (padded past L[k]).
 
         The deviation r^n e = r^n b + s1 F_{n+L1} + s F_n: the steps' parts from the
-        tables, the older part r^n b on its kept modes.
+        tables, the older part r^n b on its kept modes, every term one product of
+        coefficients (per block) with a table of functions of n: r_i^n (the linear
+        functionals), r_i^{2n} (||u||^2, a sum of squares in the modes), (r_i r_k)^n
+        (b^T G b) and (G F_n)_k r_k^n (the cross terms with the steps in ||w||^2).
         """
         K, Lmax = len(L), int(L.max())
-        n = np.arange(lo, lo + Lmax)
-        later = L1[:, None] + n  # (k, n): samples since the earlier step
+        n0, n1 = lo, lo + Lmax
         floor = self._floor(U, B, S1, S) + 1e-300
-        size = np.abs(B) * np.maximum(self.powers[lo], self.powers[lo + Lmax - 1]) / floor[:, None]
-        r = max(1, self._kept(size.max(axis=0), 1.0))
-        Rb = self.powers[lo:lo + Lmax, :r] * B[:, None, :r]  # (k, n, modes): r^n b
-        Rb2 = Rb.reshape(-1, r)
-        pairs = self.step_pair_vectors[:, :, :r]
-        Xn = np.einsum("kir,icr->kic", Rb, pairs[lo:lo + Lmax])  # F_n . r^n b, G F_n . r^n b
-        Xl = np.einsum("kir,kicr->kic", Rb, pairs[later])  # the same with F_{n+L1}
-        Sn, Sl = self.step_scalars[lo:lo + Lmax], self.step_scalars[later]
-        S1c, Sc = S1[:, None, None], S[:, None, None]
-        # lin . (r^n b + s1 F_{n+L1} + s F_n)
-        lin = (Rb2 @ self.lin[:r]).reshape(K, Lmax, 4) + S1c * Sl[..., :4] + Sc * Sn[:, :4]
-        quad = (np.stack([np.einsum("ij,ij->i", Rb2, Rb2), _quadratic(Rb2, self.G[:r, :r])], axis=1).reshape(K, Lmax, 2)
-                + S1c * S1c * Sl[..., 4:] + Sc * Sc * Sn[:, 4:] + 2 * S1c * Xl + 2 * Sc * Xn
-                + 2 * (Sc * S1c) * self.step_pairs[n, later])
+        peak = np.maximum(self.powers[n0], self.powers[n1 - 1]) if self.growing else self.powers[n0]
+        r = max(1, self._kept((np.abs(B) * peak > floor[:, None]).any(axis=0), 0.5))
+        Bk = B[:, :r]
+        U2 = 2 * U
+        # linear functionals of r^n b (the cross terms with U f carry 2U)
+        CL = self.lin[:r].T[:, None, :] * Bk  # (4, k, r)
+        CL[2:] *= U2[:, None]
+        out = (CL.reshape(4 * K, r) @ self.powers[n0:n1, :r].T).reshape(4, K, Lmax)
+        # the step s F_n: its functionals, ||F_n||^2, F_n^T G F_n and 2 s G F_n . r^n b, from step_all
+        out += (self._step_coefficients(U2, S, 2 * S[:, None] * Bk).reshape(4 * K, 6 + r)
+                @ self.step_all[n0:n1, :6 + r].T).reshape(4, K, Lmax)
+        # ||u||^2: |r^n b|^2 + 2 s F_n . r^n b + 2 s1 F_{n+L1} . r^n b, all sums of b_i (...) r_i^{2n}
+        has_s1 = bool(S1.any())
+        C2 = Bk + 2 * S[:, None] * self.f[:r]
+        if has_s1:
+            C2 += 2 * S1[:, None] * self.step[L1, :r]
+        out[2] += (Bk * C2) @ self.powers[2 * n0:2 * n1:2, :r].T
+        # ||w||^2: (r^n b)^T G (r^n b): over pairs (r_i r_k)^n when the block is long enough for their
+        # coefficients to pay off, else formed sample by sample
+        P = r * (r + 1) // 2
+        if P <= len(self.pair_i) and Lmax > r:
+            i, k, w = self._pairs(r)
+            out[3] += (w * Bk[:, i] * Bk[:, k]) @ self.pair_powers[n0:n1, :P].T
+        else:
+            Rb = self.powers[n0:n1, :r] * Bk[:, None, :]  # (k, n, modes): r^n b
+            out[3] += np.einsum("knr,knr->kn", Rb @ self.G[:r, :r], Rb)
+        if has_s1:
+            # the earlier step s1 F_{n+L1}: the same columns of step_all at n + L1, with
+            # G F_{n+L1} . r^n b = step_cross[n + L1] . (r^-L1 b); one product over the rows
+            # every block needs, then each block's rows (n + L1)
+            a1, b1 = int(L1.min()), int(L1.max())
+            C1 = self._step_coefficients(U2, S1, 2 * S1[:, None] * Bk / self.powers[L1, :r])
+            Y = (C1.reshape(4 * K, 6 + r) @ self.step_all[n0 + a1:n1 + b1, :6 + r].T).reshape(4, K, -1)
+            out += Y[:, np.arange(K)[:, None], (L1 - a1)[:, None] + np.arange(Lmax)]
+            later = L1[:, None] + np.arange(n0, n1)  # (k, n): samples since the earlier step
+            out[2:] += 2 * (S * S1)[:, None] * self.step_pairs[np.arange(n0, n1), later].transpose(2, 0, 1)
+        out += self._rest_rows(U)[..., None]
+        return out
+
+    def _step_coefficients(self, U2: np.ndarray, S: np.ndarray, cross: np.ndarray) -> np.ndarray:
+        """(4, k, 6 + r): a step S's coefficients on the columns of ``step_all`` in the four rows; ``cross``
+        (k, r) those of its G F . r^n b (in ||w||^2)."""
+        K, r = cross.shape
+        C = np.zeros((4, K, 6 + r))
+        C[0, :, 0] = C[1, :, 1] = S
+        C[2, :, 2] = C[3, :, 3] = U2 * S
+        C[2, :, 4] = C[3, :, 5] = S * S
+        C[3, :, 6:] = cross
+        return C
+
+    def _kept1(self, c: np.ndarray, floor: float) -> int:
+        """Number of leading modes of c (one block) that hold every mode above ``floor`` (at least 1)."""
+        idx = np.flatnonzero(np.abs(c) > floor)
+        return int(idx[-1]) + 1 if idx.size else 1
+
+    def _head1(self, out: np.ndarray, U: float, b: np.ndarray, s1: float, L1: int, s: float, lo: int,
+               floor: float) -> None:
+        """:meth:`_head` for one block, into ``out`` (4, n): samples lo <= n < lo + n, the same terms
+        with the scalars of one block (fewer, larger operations)."""
+        n0, n1 = lo, lo + out.shape[1]
+        peak = np.maximum(self.powers[n0], self.powers[n1 - 1]) if self.growing else self.powers[n0]
+        r = self._kept1(b * peak, floor + 1e-300)
+        bk = b[:r]
+        U2 = 2 * U
+        C = self.lin[:r].T * bk  # linear functionals of r^n b, the cross terms with U f carry 2U
+        C[2:] *= U2
         k0, p0, f0, w0 = self.rest
-        Uc = U[:, None]
-        return np.stack([Uc * k0 + lin[..., 0], Uc * p0 + lin[..., 1],
-                         Uc * Uc * f0 + 2 * Uc * lin[..., 2] + quad[..., 0],
-                         Uc * Uc * w0 + 2 * Uc * lin[..., 3] + quad[..., 1]])
+        UU = U * U
+        # the step s F_n and the rest state U f: coefficients on the columns of step_rest
+        coef = np.array([[s, 0.0, 0.0, 0.0, 0.0, 0.0, U * k0], [0.0, s, 0.0, 0.0, 0.0, 0.0, U * p0],
+                         [0.0, 0.0, U2 * s, 0.0, s * s, 0.0, UU * f0], [0.0, 0.0, 0.0, U2 * s, 0.0, s * s, UU * w0]])
+        np.matmul(C, self.powers[n0:n1, :r].T, out=out)
+        out += coef @ self.step_rest[n0:n1].T
+        c2 = bk + 2 * s * self.f[:r]
+        if s1:
+            c2 += 2 * s1 * self.step[L1, :r]
+        out[2] += (bk * c2) @ self.powers[2 * n0:2 * n1:2, :r].T
+        P = r * (r + 1) // 2
+        if P <= len(self.pair_i) and n1 - n0 > r:
+            i, k, w = self._pairs(r)
+            out[3] += (w * bk[i] * bk[k]) @ self.pair_powers[n0:n1, :P].T
+        else:
+            Rb = self.powers[n0:n1, :r] * bk
+            out[3] += np.einsum("nr,nr->n", Rb @ self.G[:r, :r], Rb)
+        out[3] += (2 * s * bk) @ self.step_cross[n0:n1, :r].T
+        if s1:
+            m0, m1 = n0 + L1, n1 + L1
+            coef1 = np.array([[s1, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, s1, 0.0, 0.0, 0.0, 0.0],
+                              [0.0, 0.0, U2 * s1, 0.0, s1 * s1, 0.0], [0.0, 0.0, 0.0, U2 * s1, 0.0, s1 * s1]])
+            out += coef1 @ self.step_scalars[m0:m1].T
+            out[3] += (2 * s1 * bk / self.powers[L1, :r]) @ self.step_cross[m0:m1, :r].T
+            n = np.arange(n0, n1)
+            out[2:] += 2 * s * s1 * self.step_pairs[n, n + L1].T
 
-    TAIL_LENGTH, TAIL_MODES = 4096, 20
-    """Past the head, segments of up to TAIL_LENGTH samples read a table of powers on the first TAIL_MODES modes."""
+    def _pairs(self, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pairs k <= i < m (ordered by i) and their ||w||^2 weights (2 - [i = k]) G_ik."""
+        P = m * (m + 1) // 2
+        if P <= len(self.pair_i):
+            return self.pair_i[:P], self.pair_k[:P], self.pair_weight[:P]
+        i, k = np.tril_indices(m)
+        return i, k, np.where(i == k, 1.0, 2.0) * self.G[i, k]
 
-    def _tail_layout(self, m: int) -> tuple[np.ndarray, ...]:
-        """Rows of the power table: 1, then for each mode i: r_i^j and (r_i r_k)^j for k <= i.
+    def _rest_rows(self, U: np.ndarray) -> np.ndarray:
+        """(4, k): the rows at the rest state U f."""
+        UU = U * U
+        return self.rest[:, None] * np.stack([U, U, UU, UU])
 
-        With m modes the first 1 + m (m + 3)/2 rows hold every power a segment needs, so
-        that the four rows on a segment are one product of coefficients with the table.
-        Returns the rows of r_i^j, of (r_i r_k)^j, i, k, the rows with k = i, and the
-        ||w||^2 weight of each pair, (2 - [i = k]) G_ik.
-        """
-        if m not in self._layouts:
-            i, k = np.tril_indices(m)  # pairs k <= i, ordered by i
-            lin_rows = 1 + np.arange(m) * (np.arange(m) + 3) // 2
-            pair_rows = lin_rows[i] + 1 + k
-            self._layouts[m] = (lin_rows, pair_rows, i, k, pair_rows[i == k], np.where(i == k, 1.0, 2.0) * self.G[i, k])
-        return self._layouts[m]
+    TAIL_LENGTH, TAIL_MODES, TAIL_PAIR_MODES = 4096, 20, 8
+    """Past the head, segments of up to TAIL_LENGTH samples read a table of r_i^j and r_i^{2j} on the first
+    TAIL_MODES modes and of (r_i r_k)^j on the first TAIL_PAIR_MODES (few modes: reading the pairs' powers
+    is cheaper than forming z^T G z; more modes: the other way round)."""
 
-    def _tail_table(self) -> tuple[int, np.ndarray]:
+    def _tail_table(self, m: int, L: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """r_i^j, r_i^{2j} (m, L) and, if m <= TAIL_PAIR_MODES, (r_i r_k)^j (pairs, L) at offsets 0 <= j < L."""
+        if m > self.TAIL_MODES:
+            lin = np.exp(np.outer(self.log_r[:m], np.arange(L)))
+            return lin, lin * lin, None
         if not hasattr(self, "_tail"):
-            M = min(self.TAIL_MODES, len(self.f))
-            table = self._power_table(M, np.arange(self.TAIL_LENGTH))
+            M, Mp = min(self.TAIL_MODES, len(self.f)), min(self.TAIL_PAIR_MODES, len(self.f))
+            i, k = np.tril_indices(Mp)
+            rates = np.concatenate([self.log_r[:M], 2 * self.log_r[:M], self.log_r[i] + self.log_r[k]])
+            table = np.exp(np.outer(rates, np.arange(self.TAIL_LENGTH)))
             table.flags.writeable = False
-            self._tail = (M, table)
-        return self._tail
+            self._tail = (M, Mp, table)
+        M, Mp, table = self._tail
+        pairs = table[2 * M:2 * M + m * (m + 1) // 2, :L] if m <= Mp else None
+        return table[:m, :L], table[M:M + m, :L], pairs
 
-    def _direct(self, U: np.ndarray, E: np.ndarray, lo: int, L: int, floor: np.ndarray) -> np.ndarray:
-        """Rows (4, k, n) for deviations E[k] at samples lo <= n < lo + L, L <= TAIL_LENGTH.
+    def _direct(self, U: np.ndarray, E: np.ndarray, S: np.ndarray, lo: int, L: int,
+                floor: np.ndarray) -> np.ndarray:
+        """Rows (4, k, n) for blocks k with the older deviation E[k] and the step S[k] f at samples
+        lo <= n < lo + L <= long_end, L <= TAIL_LENGTH, lo > head.
 
-        Past the head few modes are left. With c = r^lo e on the m kept modes, the rows
-        are sums of c_i r_i^j (int k u, u(1), the cross terms with U f) and of
-        c_i c_k (r_i r_k)^j (||u||^2, ||w||^2 = z^T G z): one product of the
-        coefficients with the table of powers (built for this segment if m > TAIL_MODES).
+        Past the head few modes of the older part are left: with c = r^lo e on its m
+        kept modes, r^n e at n = lo + j is R_j = c r^j, whose terms are lin . R_j (int k u,
+        u(1), the cross terms with U f), sum_i c_i^2 r_i^{2j} (||u||^2) and R_j^T G R_j
+        (||w||^2 = z^T G z; a sum over pairs of c_i c_k (r_i r_k)^j when m is small). The step
+        S F_n: its own terms and those with R_j from the long tables, or merged into E when
+        E has more modes than the tables.
         """
         K = len(U)
-        size = np.abs(E) * np.exp(self.log_r * np.where(self.log_r > 0, lo + L - 1, lo)) / (floor[:, None] + 1e-300)
-        m = max(1, self._kept(size.max(axis=0), 1.0))  # largest over the segment
-        M, table = self._tail_table()
-        n_rows = 1 + m * (m + 3) // 2
-        powers = table[:n_rows, :L] if m <= M else self._power_table(m, np.arange(L))
-        C = self._coefficients(U, E[:, :m] * np.exp(self.log_r[:m] * lo), m)  # c = r^lo e
-        return (C.reshape(4 * K, n_rows) @ powers).reshape(K, 4, L).transpose(1, 0, 2)
+        c = E * np.exp(self.log_r * lo)  # r^lo e
+        m = max(1, self._kept((np.abs(c) * self.tail_peak(L) > floor[:, None]).any(axis=0), 0.5))
+        if m > self.long_cross.shape[1] and S.any():
+            return self._direct(U, E + S[:, None] * self.f, np.zeros(K), lo, L, floor)
+        c = c[:, :m]
+        lin, square, pairs = self._tail_table(m, L)
+        U2 = 2 * U
+        C = self.lin[:m].T[:, None, :] * c  # (4, k, m)
+        C[2:] *= U2[:, None]
+        out = (C.reshape(4 * K, m) @ lin).reshape(4, K, L)
+        C2 = c * c
+        if pairs is not None:
+            i, k, w = self._pairs(m)
+            out[3] += (w * c[:, i] * c[:, k]) @ pairs
+        else:
+            R = c[:, None, :] * lin.T  # (k, j, modes)
+            out[3] += np.einsum("kjm,kjm->kj", R @ self.G[:m, :m], R)
+        if S.any():  # the step: S F_n . r^n e = sum_i (S f_i r_i^lo c_i) r_i^{2j}, its functionals, G F_n . r^n e
+            C2 += 2 * S[:, None] * self.f[:m] * np.exp(self.log_r[:m] * lo) * c
+            out += (self._step_coefficients(U2, S, 2 * S[:, None] * E[:, :m]).reshape(4 * K, 6 + m)
+                    @ np.column_stack([self.long_scalars[lo:lo + L], self.long_cross[lo:lo + L, :m]]).T
+                    ).reshape(4, K, L)
+        out[2] += C2 @ square
+        out += self._rest_rows(U)[..., None]
+        return out
+
+    def _direct1(self, out: np.ndarray, U: float, E: np.ndarray, s: float, lo: int, floor: float) -> None:
+        """:meth:`_direct` for one block, into ``out`` (4, L)."""
+        L = out.shape[1]
+        c = E * np.exp(self.log_r * lo)  # r^lo e
+        m = self._kept1(c * self.tail_peak(L), floor + 1e-300)
+        if s and m > self.long_cross.shape[1]:
+            self._direct1(out, U, E + s * self.f, 0.0, lo, floor)
+            return
+        c = c[:m]
+        lin, square, pairs = self._tail_table(m, L)
+        U2 = 2 * U
+        C = self.lin[:m].T * c
+        C[2:] *= U2
+        np.matmul(C, lin, out=out)
+        c2 = c * c
+        if pairs is not None:
+            i, k, w = self._pairs(m)
+            out[3] += (w * c[i] * c[k]) @ pairs
+        else:
+            R = lin.T * c  # (j, modes)
+            out[3] += np.einsum("jm,jm->j", R @ self.G[:m, :m], R)
+        k0, p0, f0, w0 = self.rest
+        UU = U * U
+        if s:
+            c2 += 2 * s * self.f[:m] * np.exp(self.log_r[:m] * lo) * c
+            coef = np.array([[s, 0.0, 0.0, 0.0, 0.0, 0.0, U * k0], [0.0, s, 0.0, 0.0, 0.0, 0.0, U * p0],
+                             [0.0, 0.0, U2 * s, 0.0, s * s, 0.0, UU * f0],
+                             [0.0, 0.0, 0.0, U2 * s, 0.0, s * s, UU * w0]])
+            out += coef[:, :6] @ self.long_scalars[lo:lo + L].T
+            out[3] += (2 * s * E[:m]) @ self.long_cross[lo:lo + L, :m].T
+            out += coef[:, 6:]
+        else:
+            out += (self.rest * np.array([U, U, UU, UU]))[:, None]
+        out[2] += c2 @ square
+
+    def tail_peak(self, L: int) -> Any:
+        """max over 0 <= j < L of r_i^j: 1 for decaying modes, r_i^(L-1) for growing ones."""
+        return np.exp(np.maximum(self.log_r, 0.0) * (L - 1)) if self.growing else 1.0
 
     def decay(self, e: np.ndarray, n: int) -> np.ndarray:
         """r^n e: a deviation after n samples."""
@@ -286,12 +449,14 @@ class BlockPlant:
         """
         start, U, b, s1, L1, s = block
         if L + L1 < len(self.powers):  # r^L (b + s1 F_L1) = r^L b + s1 F_{L+L1}, from the tables
-            older = self.powers[L] * b + s1 * self.step[L + L1]
+            older = self.powers[L] * b
+            if s1:
+                older += s1 * self.step[L + L1]
         else:
-            older = self.decay(b + s1 * self.step[L1], L)
-        if U_new is None:
-            step_k = self.step_scalars[L, 0] if L < len(self.powers) else float(self.lin[:, 0] @ self.decay(self.f, L))
-            U_new = U * float(self.rest[0]) + float(self.lin[:, 0] @ older) + s * step_k
+            older = self.decay(b + s1 * self.step[L1] if s1 else b, L)
+        if U_new is None:  # int k u = U k.f + k.(r^L older) + s k.F_L
+            step_k = self._step_k[L] if L < self.long_end else float(self.kz @ self.decay(self.f, L))
+            U_new = U * self._rest_k + float(self.kz @ older) + s * step_k
         if L <= self.head:
             return (start + L, U_new, older, s, L, U - U_new)
         return (start + L, U_new, older + s * self.decay(self.f, L), 0.0, 0, U - U_new)
@@ -324,7 +489,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
     U = trigger.U
     block = (0, U, bp.encode(u0), 0.0, 0, -U)  # before t = 0 the rest state is that of U = 0
     k = 0  # samples of the block consumed
-    guess, ahead, growth = head, 8, 1.0
+    guess, ahead = head, 8
     while block[0] + k < n_samples:
         start = block[0]
         left = n_samples - start
@@ -343,7 +508,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
         before = trigger.expected_interval() if known is not None and hi < left else None
         if known is not None and before is not None and ahead > 1 and math.isfinite(before):
             lengths: list[int] = []
-            when, at, interval = known, start + hi, before
+            when, at, interval, growth = known, start + hi, before, trigger.interval_growth()
             while len(lengths) < ahead - 1:  # guessed event samples: the interval, growing as lately
                 interval *= growth
                 when += interval
@@ -361,7 +526,7 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
                 U_, B_, S1_, L1_, S_ = (np.array([c[i] for c in chain]) for i in range(1, 6))
                 more = bp.evaluate_many(U_, B_, S1_, L1_, S_, np.array(lengths))
                 out = np.concatenate([out, more], axis=1)
-                ends = list(np.cumsum([hi - k] + lengths))
+                ends = list(itertools.accumulate([hi - k] + lengths))
                 out[0, np.array(ends[:-1]) - 1] = [c[1] for c in chain]  # int k u at each guessed event: the next input
         ku, u1, nu2, nw2 = out
         first = start + lo
@@ -372,12 +537,10 @@ def _run(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: A
         if len(ends) > 1:
             ahead = min(2 * ahead, max_ahead) if res.consumed == ends[-1] else max(2, ahead // 2)
         # the block holding the last consumed sample (a guessed event sample ends its block)
-        block = next(c for i, c in enumerate(blocks) if i + 1 == len(blocks) or blocks[i + 1][0] >= last)
+        if len(blocks) > 1:
+            block = blocks[bisect.bisect_left([c[0] for c in blocks], last, 1) - 1]
         k = last - block[0]
         if res.event:
-            after = trigger.expected_interval()
-            if before is not None and after is not None and math.isfinite(after) and res.events:
-                growth = (after / before) ** (1.0 / len(res.events)) if before > 0 and after > 0 else 1.0
             block = bp.next_block(block, k, trigger.U)
             guess = k + k // 16 + 16
             k = 0
