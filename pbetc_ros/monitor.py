@@ -67,7 +67,7 @@ class MonitorNode(PbetcNode):
         self.applied_at: dict[int, float] = {}  # t_a in ns -> U applied from that sample on
         self.confirmed_t = -math.inf  # by the plant: every application up to it is known
         self.trigger_confirmed_t = -math.inf  # by the trigger: every decision up to it is known
-        self._seed_candidate: tuple[float, float, float] | None = None
+        self._seed_candidate: tuple[float, float, float, int | None] | None = None
         self.outage_samples: list[tuple[Samples, float | None]] = []
         self.epoch: int | None = None  # the trigger epoch whose barrier is being judged
         self.epochs = 0
@@ -175,7 +175,8 @@ class MonitorNode(PbetcNode):
             if {"t", "V", "W"} <= set(v) and float(v["t"]) >= 0:
                 self.trigger_reported[_ns(float(v["t"]))] = (float(v["V"]), float(v["W"]))
                 if not self.seeded and self.processed == 0 and "m" in v and "barrier" in v:
-                    self._seed_candidate = (float(v["t"]), float(v["m"]), float(v["barrier"]))
+                    self._seed_candidate = (float(v["t"]), float(v["m"]), float(v["barrier"]),
+                                            int(v["epoch"]) if "epoch" in v else None)
             self.telemetry.on_trigger_status(v)
         self.drain()
 
@@ -272,6 +273,8 @@ class MonitorNode(PbetcNode):
         if seed is not None and _ns(seed[0]) == _ns(t):
             self.tracker.resume(s, m=seed[1], barrier=seed[2], U=held)
             self.seeded = True
+            if seed[3] is not None:  # the barrier judged from here on is that trigger epoch's
+                self.epoch, self.epochs = seed[3], self.epochs + 1
             st = self.state
             self.V, self.W = float(st.barrier(t) - st.W), float(st.W)
             self.get_logger().info(f"joined a running loop: m and the barrier seeded from the trigger at t = {t:.4f} s")

@@ -28,8 +28,11 @@ def values(watcher, ns, node):
 
 
 def wait_sim_time(watcher, t, nodes, ns="/", timeout=90):
-    watcher.wait(lambda: values(watcher, ns, "plant").get("sim_time", 0) >= t, timeout,
-                 f"the plant in {ns} to reach t = {t:g} s", nodes)
+    """Until the plant reached t and the watcher has heard the trigger and the monitor too (matching is
+    per writer: the plant's status can arrive long before the others')."""
+    watcher.wait(lambda: values(watcher, ns, "plant").get("sim_time", 0) >= t
+                 and "updates" in values(watcher, ns, "trigger") and "processed" in values(watcher, ns, "monitor"),
+                 timeout, f"the plant in {ns} to reach t = {t:g} s, with trigger and monitor statuses heard", nodes)
 
 
 def kill(node):
@@ -199,7 +202,7 @@ def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id, 
             monitor2 = graph.start("monitor", label="monitor_restarted")
             recorder2 = graph.start("recorder", label="recorder_restarted",
                                     **{"record.output": str(tmp_path / "bag_restarted")})
-            watcher.wait(lambda: values(watcher, "/", "monitor").get("seeded_from_trigger") is True
+            watcher.wait(lambda: values(watcher, "/", "monitor").get("seeded_from_trigger") == 1  # 0/1 there
                          and values(watcher, "/", "monitor").get("processed", 0) > 0, 60,
                          "the restarted monitor to join the running loop", [monitor2, trigger, plant])
             t_join = values(watcher, "/", "plant")["sim_time"]
