@@ -263,9 +263,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _print_warnings(caught: list[warnings.WarningMessage]) -> None:
-    """Every warning once: design conditions by their text, others (numpy, ...) with category and place."""
+    """Every warning once: design conditions by their text, others (numpy, ...) with category and place.
+    Deprecation notices raised inside third-party packages (a dependency's own imports) are left out, as
+    Python's default filters do: they are addressed to that package's authors, not to a pbetc user."""
     seen = set()
     for w in caught:
+        if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning)) and (
+                "site-packages" in w.filename or "dist-packages" in w.filename):
+            continue
         if issubclass(w.category, DesignWarning):
             text = str(w.message)
         else:
