@@ -64,7 +64,7 @@ class SimulationResult:
     traces: dict[str, np.ndarray] = field(repr=False)
     invariant_violations: list[dict[str, Any]] = field(default_factory=list)
     invariant_violation_counts: dict[str, int] = field(default_factory=dict)
-    engine: str = "modal"
+    engine: str = DEFAULT_ENGINE
     wall_s: float = 0.0
 
     @property

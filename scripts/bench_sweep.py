@@ -67,7 +67,7 @@ def main() -> int:
     warnings.simplefilter("ignore")
     text = spec_text(args.cells, args.horizon)
     print(f"sweep of {args.cells} cells (CETC/PETC/STC x Table 1's c, zipped), horizon {args.horizon:g} s, "
-          "modal engine")
+          "blocks engine (the default)")
     t0 = time.perf_counter()
     runs: dict[str, list[tuple[SweepSummary, object]]] = {"pool1": [], "pool2": [], "dask2": []}
     for _ in range(max(1, args.repeat)):  # interleaved, so that load from elsewhere hits all three alike

@@ -4,7 +4,7 @@
 name: small                  # optional; default: the spec file's stem
 base: paper_example.yaml     # a ROS 2 parameter file, relative to this spec; "paper" (default): the built-in example
 horizon: 100                 # simulated seconds per cell (default 500)
-engine: modal                # the simulator's engine (default modal)
+engine: blocks               # the simulator's engine (default: the simulator's, blocks)
 sensor_period: null          # a multiple of plant.dt (default: dt, the paper's continuous measurement)
 seed: 0                      # seeds the random initial profiles of the u0_sample axis
 set: {trigger.B: null}       # fixed overrides of the base; null B, eta (kappa) are designed per cell
@@ -36,7 +36,7 @@ import yaml
 
 from ..config import PAPER_EXAMPLE, Config, ConfigError, load_config
 from ..expr import compile_expression
-from ..simulate import _ENGINES
+from ..simulate import _ENGINES, DEFAULT_ENGINE
 from ..strategy import Family, Strategy
 from ..validation import ParameterError
 
@@ -78,7 +78,7 @@ class SweepSpec:
     zip_groups: tuple[tuple[str, ...], ...] = ()
     fixed: dict[str, Any] = field(default_factory=dict)
     horizon: float = 500.0
-    engine: str = "modal"
+    engine: str = DEFAULT_ENGINE
     sensor_period: float | None = None
     seed: int = 0
     convergence_fraction: float = 0.01
@@ -319,7 +319,7 @@ def parse_spec(text: str, *, path: str | Path | None = None) -> SweepSpec:
     zips = _zip_groups(doc.get("zip"), axes)
 
     horizon = _positive("spec: horizon", doc.get("horizon", 500.0))
-    engine = doc.get("engine", "modal")
+    engine = doc.get("engine", DEFAULT_ENGINE)
     if engine not in _ENGINES:
         raise SpecError(f"spec: unknown engine {engine!r}; choose one of {', '.join(_ENGINES)}")
     period = doc.get("sensor_period")

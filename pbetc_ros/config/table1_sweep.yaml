@@ -4,7 +4,7 @@
 name: table1
 base: paper_example.yaml
 horizon: 500
-engine: modal
+engine: blocks               # the default of `pbetc table` and `pbetc simulate`
 axes:
   family: [cetc, petc, stc]
   trigger.c: [0, 0.001, 0.01, 0.1, 1, 10, 100]
