@@ -26,7 +26,7 @@ from rclpy.executors import Executor
 import msg_schemas as ms
 from pbetc_core.model import PlantModel
 
-from .common import ready_peers, run_node, wait_until
+from .common import ready_peers, require_positive, run_node, wait_until
 from .node import PbetcNode
 from .summaries import InputRecord, PlantSummary
 
@@ -44,6 +44,11 @@ class PlantNode(PbetcNode):
             "and pauses its simulation instead of catching up"))
         self.stalls = 0
         self.last_tick = 0.0
+        self.input_wait = float(self.param(
+            "loop.input_wait", 10.0, "wall seconds the clock waits at t = 0 for the trigger's first input before "
+            "it starts open loop, with a warning"))
+        require_positive(("loop.input_wait", self.input_wait))
+        self.input_missing = False
         self.wait_for_input = bool(self.param(
             "loop.wait_for_input", True, "hold the clock at t = 0 until a trigger's first input has arrived, so U_0 "
             "acts from t = 0 as in the paper (false: start at once, holding U = 0)"))
@@ -104,7 +109,11 @@ class PlantNode(PbetcNode):
         if self.wait_for_input and self.held.epoch == 0:
             # the paper's loop has U_0 acting from t = 0: the clock waits for it (a plant that runs open loop
             # until U_0 arrives starts with d = -U_0, which drains m through -rho d^2 (ggl))
-            wait_until(executor, lambda: self.held.epoch > 0, timeout, "the trigger's first input")
+            try:
+                wait_until(executor, lambda: self.held.epoch > 0, self.input_wait, "the trigger's first input")
+            except TimeoutError as exc:  # a trigger that hears no sample (a dead sensor link) decides nothing
+                self.input_missing = True
+                self.get_logger().warning(f"{exc}: starting the clock holding U = {self.U:.6g} (open loop)")
         self.get_logger().info(
             f"peers {', '.join(self.peers)} matched, holding U = {self.U:.6g}; starting the clock: sensor period "
             f"{self.period:g} s, real-time factor {self.loop['real_time_factor']:g}, horizon "
@@ -209,6 +218,7 @@ class PlantNode(PbetcNode):
             "actuation_delay_max_s": delay(100), "finished": self.done, "sim_time": self.sim_time,
             "input_times": list(self.input_times), "inputs": list(self.input_log),
             "clock_started_wall": self.clock_started_wall, "stalls": self.stalls,
+            "started_without_input": self.input_missing,
         }
 
     def status(self, c: Any) -> tuple[int, str, float]:

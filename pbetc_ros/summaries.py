@@ -60,6 +60,7 @@ class PlantSummary(TypedDict):
     inputs: list[InputRecord]
     clock_started_wall: float | None
     stalls: int  # times the clock stood still (the process was stopped) and the simulation paused with it
+    started_without_input: bool  # no first input within loop.input_wait: the clock started open loop
 
 
 class SendRecord(TypedDict):

@@ -86,7 +86,8 @@ def test_full_loss_plant_to_controller_the_trigger_receives_nothing(tmp_path, do
     loop = LabLoop(net, tmp_path, 1.0).start()
     try:
         graph = Graph(tmp_path, PAPER, domain_id, {"trigger.strategy": "p-petc", "loop.horizon": 3.0,
-                                                    "loop.real_time_factor": 1.0}, placement=loop)
+                                                    "loop.real_time_factor": 1.0, "loop.input_wait": 2.0},
+                      placement=loop)
         watcher = loop.watcher(graph.env)
         try:
             no_leftovers.note()
@@ -106,6 +107,9 @@ def test_full_loss_plant_to_controller_the_trigger_receives_nothing(tmp_path, do
         stats = loop.close()
     trig = graph.nodes["trigger"].summary()
     assert sent == 301 and trig["samples"] == 0 and trig["updates"] == 0
+    # no sample reaches the trigger, so no U_0 reaches the plant: it waits loop.input_wait, then runs open loop
+    plant = graph.nodes["plant"]
+    assert plant.summary()["started_without_input"] is True and "starting the clock holding U" in plant.output()
     lost = stats["links"]["plant>controller"]
     assert lost["offered"]["datagrams"] > 0 and lost["delivered"]["datagrams"] == 0
     assert lost["dropped"]["loss"]["datagrams"] == lost["offered"]["datagrams"]
