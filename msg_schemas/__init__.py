@@ -78,13 +78,14 @@ class Topic:
     type_name: str
     qos: Qos
 
-    def qos_profile(self) -> Any:
-        """The QoS as an `rclpy.qos.QoSProfile` (imports rclpy)."""
+    def qos_profile(self, depth: int | None = None) -> Any:
+        """The QoS as an `rclpy.qos.QoSProfile` (imports rclpy). ``depth``: a reader's own history depth,
+        when it must not lose a sample it has not taken yet (the writer's depth stays the contract's)."""
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         return QoSProfile(  # type: ignore[no-untyped-call]
             history=HistoryPolicy[self.qos.history.upper()],
-            depth=self.qos.depth,
+            depth=self.qos.depth if depth is None else depth,
             reliability=ReliabilityPolicy[self.qos.reliability.upper()],
             durability=DurabilityPolicy[self.qos.durability.upper()],
         )

@@ -96,10 +96,12 @@ class MonitorNode(PbetcNode):
         self.info = ms.RateLimitedWarner(lambda text: self.get_logger().info(text), self.log_period)
         self.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, self.on_profile,
                                  self.profile_topic.qos_profile())
+        # a deep reader history: the monitor needs every decision and every application, and a busy
+        # monitor must not have one replaced in its queue by the next before it took it
         self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
-                                 ms.BOUNDARY_INPUT.qos_profile())
+                                 ms.BOUNDARY_INPUT.qos_profile(depth=1000))
         self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
-                                 ms.APPLIED_INPUT.qos_profile())
+                                 ms.APPLIED_INPUT.qos_profile(depth=1000))
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
                                  ms.DIAGNOSTICS.qos_profile())
         # plottable telemetry (pbetc_ros/telemetry.py)

@@ -20,6 +20,7 @@ from pbetc_ros.demo import StatusWatcher, run_graph, summarize
 from pbetc_ros.launch import Graph
 from pbetc_ros.viz import SUMMARY_SCHEMA
 from tests.ros.foxglove_client import SUBPROTOCOLS, FoxgloveClient
+from tests.ros.test_loop import simulate_like
 
 HORIZON, RTF, RATE = 6.0, 2.0, 20.0  # the horizon is on the telemetry grid: the last sample is a telemetry instant
 TELEMETRY = {t.resolved(): t for t in ms.TELEMETRY_TOPICS}
@@ -132,8 +133,12 @@ def test_telemetry_is_in_the_bag_with_the_documented_types_and_rate(runs):
 def test_the_viz_node_does_not_disturb_the_loop(runs):
     plain, viewed, client, _ = runs
     a, b = summarize(plain, HORIZON), summarize(viewed, HORIZON)
-    assert a["lost_samples"] == b["lost_samples"] == 0
-    assert b["updates"] == a["updates"] and b["barrier_respected"] is True
+    assert a["lost_samples"] == b["lost_samples"] == 0 and b["barrier_respected"] is True
+    # the same decisions as the offline loop with the same actuation lags, with and without the viz node
+    # (two runs' counts can differ by the actuation delays they met: the trigger integrates m with them)
+    for run in (plain, viewed):
+        ref = simulate_like("p-cetc", 1.0, HORIZON, 0.001, run["plant"])
+        assert abs(run["trigger"]["updates"] - ref.updates) <= 1, (run["trigger"]["event_times"], ref.event_times)
     assert viewed["codes"]["viz"] == 0 and not b["crashed"]
     viz = viewed["viz"]
     assert viz["subscribed_total"] >= len(SERVED)
