@@ -26,6 +26,20 @@
    respected (monitor, bag) and the worst V/barrier with its time (offline, from the bag). Next to it
    the lab's ceiling for 1760-byte datagrams and the loop's measured need (p-cetc, ideal cell).
    ``--cells`` / ``--strategies`` pick a subset. Long: 70-100 s per cell (30 cells: ~40 min).
+   Resilience columns (issue 9): stale inputs the plant ignored, the trigger's resends, the monitor's
+   per-update actuation delay p50 / p99 (decision t_j -> acknowledged application, simulation time),
+   samples with m <= 0 (R3 of Theorem exv fails there) and with the state's part of V above the
+   barrier, and, in every faulty cell, the barrier outcome of the robust max{0, W} variant (mgwd),
+   (ggld) (``trigger.robust: true``, same strategy, same seed; ``--no-robust`` skips it, halving the
+   run). ``--lock FILE`` takes an exclusive flock on FILE around each cell (not the whole run), so
+   other users of the machine interleave between cells; each row shows the 1-minute load average at
+   the cell's start and end.
+5. The delay margin (``--margin``, issue 9): per strategy, the largest fixed input-link delay
+   (``controller>plant:delay=X``, no jitter, nothing else impaired) at which the barrier held over the
+   horizon (the monitor's ``barrier_respected`` and the bag's offline check both true), by bisection
+   on X in [0, ``--margin-max-ms``] with ``--margin-steps`` midpoints (resolution max / 2^steps); next
+   to the dwell-time bound tau (mdt) of the design. The bracket's ends are not run: a bracket that
+   never saw a failure says so, and so does one that never saw the barrier hold.
 
 Everything runs at real time on this machine; 3 processes (sender, switch, receiver) share its
 cores with whatever else runs, so numbers are this machine's, at this load (printed).
@@ -34,12 +48,14 @@ Run as root under the shared lock:  flock /tmp/pbetc-heavy.lock python scripts/b
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -88,10 +104,36 @@ def outage_start(horizon: float) -> float:
     return 20.0 if horizon >= 30.0 else round(horizon / 3.0, 3)
 
 
+@contextlib.contextmanager
+def cell_lock(path: str | None) -> Iterator[float]:
+    """An exclusive flock on ``path`` (the shared heavy-run lock) for one cell; yields the seconds waited.
+    No path: no lock (the caller holds one for the whole run, or nobody shares the machine)."""
+    if not path:
+        yield 0.0
+        return
+    t0 = time.monotonic()
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield time.monotonic() - t0
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float, float], horizon: float,
-             seed: int, out: Path, keep_bags: bool = False) -> dict[str, Any]:
+             seed: int, out: Path, keep_bags: bool = False, robust: bool = False,
+             lock: str | None = None) -> dict[str, Any]:
     """One cell: the loop in a fresh lab with this fault, recorded, summarised; a failure is a row
-    with ``error`` (the matrix goes on)."""
+    with ``error`` (the matrix goes on). ``robust``: the max{0, W} variant (mgwd) of the strategy.
+    ``lock``: hold an exclusive flock on this file for the cell (see :func:`cell_lock`)."""
+    with cell_lock(lock) as waited:
+        row = _run_cell(fault, strategy, horizon, seed, out, keep_bags, robust)
+    row["lock_wait_s"] = waited
+    return row
+
+
+def _run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float, float], horizon: float,
+              seed: int, out: Path, keep_bags: bool, robust: bool) -> dict[str, Any]:
     import shutil
 
     from pbetc_core.output import write_json
@@ -102,20 +144,23 @@ def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float,
     skey, slabel, c, period = strategy
     specs = [text.format(start=outage_start(horizon)) for text in links]
     row: dict[str, Any] = {"fault": key, "fault_label": label, "strategy": skey, "strategy_label": slabel,
-                           "links": specs, "seed": seed, "horizon_s": horizon}
+                           "robust": robust, "links": specs, "seed": seed, "horizon_s": horizon,
+                           "load1_start": os.getloadavg()[0]}
     t0 = time.monotonic()
     try:
         run = run_graph(out, str(PAPER_EXAMPLE_YAML), strategy=skey, c=c, horizon=horizon, real_time_factor=1.0,
-                        sensor_period=period, network=NetworkSpec.parse(specs, seed=seed), record=True)
+                        sensor_period=period, network=NetworkSpec.parse(specs, seed=seed), record=True,
+                        extra={"trigger.robust": True} if robust else None)
         summary = summarize(run, horizon)
         write_json(out / "summary.json", summary)
     except (RuntimeError, TimeoutError, OSError) as e:
-        row.update(error=str(e).splitlines()[0], wall_s=time.monotonic() - t0)
+        row.update(error=str(e).splitlines()[0], wall_s=time.monotonic() - t0, load1_end=os.getloadavg()[0])
         return row
     finally:
         if not keep_bags:
             shutil.rmtree(out / "bag", ignore_errors=True)
     loop, net = summary["loop_network"], summary["network"]
+    mon = run.get("monitor") or {}
     d = loop["input_delivery_wall_s"]
     pc, cp = net["links"]["plant>controller"], net["links"]["controller>plant"]
     row.update({
@@ -137,9 +182,30 @@ def run_cell(fault: tuple[str, str, list[str]], strategy: tuple[str, str, float,
         "sensor_link_dps": pc["datagrams_per_s"],
         "loop_datagrams_per_s": sum(v["datagrams_per_s"] or 0 for v in net["links"].values()),
         "switch_cpu_per_s": net["switch_cpu_per_s"],
-        "wall_s": time.monotonic() - t0,
+        # issue 9: what the nodes did about the network
+        "stale": loop["inputs_stale"], "repeated": loop["inputs_repeated"], "resends": loop["resends"],
+        "acknowledged": loop["acknowledged"],
+        "ack_delay_p50_ms": _ms(mon.get("actuation_delay_p50_s")),
+        "ack_delay_p99_ms": _ms(mon.get("actuation_delay_p99_s")),
+        "ack_delay_max_ms": _ms(mon.get("actuation_delay_max_s")),
+        "m_nonpositive": mon.get("m_nonpositive"), "state_barrier_violations": mon.get("state_barrier_violations"),
+        "barrier_violations_monitor": loop["barrier_violations_monitor"],
+        "worst_ratio_monitor": loop["worst_V_over_barrier_monitor"],
+        "gaps_trigger": loop["gaps_trigger"], "longest_gap_trigger_s": loop["longest_gap_trigger_s"],
+        "wall_s": time.monotonic() - t0, "load1_end": os.getloadavg()[0],
     })
     return row
+
+
+def barrier_held(row: dict[str, Any]) -> bool | None:
+    """The barrier held over the horizon: the monitor's verdict and the bag's offline check both true
+    (None if the cell failed or either verdict is missing)."""
+    if row.get("error"):
+        return None
+    m, b = row.get("barrier_monitor"), row.get("barrier_bag")
+    if m is None or b is None:
+        return None
+    return bool(m) and bool(b)
 
 
 def _ms(v: float | None) -> float | None:
@@ -148,8 +214,11 @@ def _ms(v: float | None) -> float | None:
 
 def run_fault_matrix(horizon: float = 60.0, seed: int = 1, cells: list[str] | None = None,
                      strategies: list[str] | None = None, out: Path | None = None,
-                     keep_bags: bool = False) -> list[dict[str, Any]]:
-    """The loop under each cell of ``FAULTS`` x ``STRATEGIES`` (or the chosen subset), printing each row."""
+                     keep_bags: bool = False, robust: bool = True, lock: str | None = None,
+                     rows: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """The loop under each cell of ``FAULTS`` x ``STRATEGIES`` (or the chosen subset), printing each row;
+    with ``robust``, each faulty cell runs again with the robust variant (its row has ``robust: True``).
+    ``rows``: append to this list as cells finish (a caller interrupted by SIGINT keeps the finished ones)."""
     import tempfile
 
     faults = [f for f in FAULTS if not cells or f[0] in cells]
@@ -160,18 +229,25 @@ def run_fault_matrix(horizon: float = 60.0, seed: int = 1, cells: list[str] | No
         raise SystemExit(f"bench_network: unknown cell or strategy {unknown}; cells: {[f[0] for f in FAULTS]}, "
                          f"strategies: {[s[0] for s in STRATEGIES]}")
     base = out or Path(tempfile.mkdtemp(prefix="pbetc-matrix-"))
-    total = len(faults) * len(strats)
-    rows: list[dict[str, Any]] = []
+    plan = [(fault, strat, False) for fault in faults for strat in strats]
+    if robust:  # the robust run right after its plain one, so a partial run has both halves of a cell
+        plan = [c for fault in faults for strat in strats
+                for c in [(fault, strat, False)] + ([(fault, strat, True)] if fault[0] != "ideal" else [])]
+    rows = [] if rows is None else rows
     t0 = time.monotonic()
-    for fault in faults:
-        for strat in strats:
-            n = len(rows) + 1
-            row = run_cell(fault, strat, horizon, seed, base / f"{fault[0]}-{strat[0]}", keep_bags)
-            rows.append(row)
-            elapsed = time.monotonic() - t0
-            eta = elapsed / n * (total - n)
-            print(f"  [{n:2d}/{total}] {fault[1]:30s} x {strat[0]:6s}: {matrix_line(row)}  "
-                  f"({row['wall_s']:.0f} s; ETA {eta / 60:.1f} min)", flush=True)
+    for n, (fault, strat, rob) in enumerate(plan, 1):
+        name = f"{strat[0]}{' robust' if rob else ''}"
+        print(f"  cell {n}/{len(plan)} {fault[1]} x {name} starting (elapsed {(time.monotonic() - t0) / 60:.1f} min)",
+              flush=True)
+        row = run_cell(fault, strat, horizon, seed, base / f"{fault[0]}-{strat[0]}{'-robust' if rob else ''}",
+                       keep_bags, rob, lock)
+        rows.append(row)
+        elapsed = time.monotonic() - t0
+        eta = elapsed / n * (len(plan) - n)
+        print(f"  [{n:2d}/{len(plan)}] {fault[1]:30s} x {name:13s}: {matrix_line(row)}  "
+              f"({row['wall_s']:.0f} s, lock wait {row['lock_wait_s']:.0f} s, load1 {row['load1_start']:.2f}->"
+              f"{_fmt(row.get('load1_end'), '.2f')}; elapsed {elapsed / 60:.1f} min, ETA {eta / 60:.1f} min)",
+              flush=True)
     return rows
 
 
@@ -189,18 +265,36 @@ def matrix_line(r: dict[str, Any]) -> str:
             f"{_fmt(r['delay_p50_ms'], '.1f')}/"
             f"{_fmt(r['delay_p99_ms'], '.1f')}/{_fmt(r['delay_max_ms'], '.1f')} ms, open loop "
             f"{_fmt(r['open_loop_s'], '.3f')} s, barrier {r['barrier_monitor']}/{r['barrier_bag']}, worst V/barrier "
-            f"{_fmt(r['worst_ratio'], '.4f')}" + (f", CRASHED {r['crashed']}" if r.get("crashed") else ""))
+            f"{_fmt(r['worst_ratio'], '.4f')}; stale {r['stale']}, resends {r['resends']}, actuation p50/p99 "
+            f"{_fmt(r['ack_delay_p50_ms'], '.1f')}/{_fmt(r['ack_delay_p99_ms'], '.1f')} ms, m<=0 {r['m_nonpositive']}, "
+            f"state>barrier {r['state_barrier_violations']}"
+            + (f", CRASHED {r['crashed']}" if r.get("crashed") else ""))
 
 
 def matrix_table(rows: list[dict[str, Any]]) -> str:
-    """The matrix as a Markdown table (what the README shows)."""
+    """The matrix as a Markdown table (what the README shows): one line per fault x strategy, the robust
+    variant's barrier outcome (monitor / bag, worst V/barrier, updates) in the last column."""
     head = ("| fault | strategy | updates | samples lost (trigger / monitor) | inputs delivered / sent (applied) | "
             "input delay p50 / p99 / max [ms] | open loop [s] (longest) | barrier respected (monitor / bag) | "
-            "worst V/barrier (at t [s]) |")
-    lines = [head, "|" + " --- |" * 9]
+            "worst V/barrier (at t [s]) | stale | resends | actuation p50 / p99 [ms] | m <= 0 | "
+            "robust max{0,W}: barrier (monitor / bag), worst, updates | load1 |")
+    lines = [head, "|" + " --- |" * 15]
+    robust = {(r["fault"], r["strategy"]): r for r in rows if r.get("robust")}
     for r in rows:
+        if r.get("robust"):
+            continue
+        rb = robust.get((r["fault"], r["strategy"]))
+        if rb is None:
+            rcol = "not run"
+        elif rb.get("error"):
+            rcol = f"ERROR: {rb['error']}"
+        else:
+            rcol = (f"{rb['barrier_monitor']} / {rb['barrier_bag']}, {_fmt(rb['worst_ratio'], '.4f')}, "
+                    f"{rb['updates']}" + (f" (crashed: {', '.join(rb['crashed'])})" if rb.get("crashed") else ""))
+        load = f"{r['load1_start']:.2f}" + (f" / {rb['load1_start']:.2f}" if rb else "")
         if r.get("error"):
-            lines.append(f"| {r['fault_label']} | {r['strategy']} | ERROR: {r['error']} |" + " |" * 6)
+            lines.append(f"| {r['fault_label']} | {r['strategy']} | ERROR: {r['error']} |" + " |" * 10
+                         + f" {rcol} | {load} |")
             continue
         crashed = f" (crashed: {', '.join(r['crashed'])})" if r.get("crashed") else ""
         lines.append(
@@ -209,7 +303,98 @@ def matrix_table(rows: list[dict[str, Any]]) -> str:
             f"{_fmt(r['delay_p50_ms'], '.1f')} / "
             f"{_fmt(r['delay_p99_ms'], '.1f')} / {_fmt(r['delay_max_ms'], '.1f')} | {_fmt(r['open_loop_s'], '.3f')} "
             f"({_fmt(r['open_loop_longest_s'], '.3f')}) | {r['barrier_monitor']} / {r['barrier_bag']} | "
-            f"{_fmt(r['worst_ratio'], '.4f')} ({_fmt(r['worst_t'], '.2f')}) |")
+            f"{_fmt(r['worst_ratio'], '.4f')} ({_fmt(r['worst_t'], '.2f')}) | {r['stale']} | {r['resends']} | "
+            f"{_fmt(r['ack_delay_p50_ms'], '.1f')} / {_fmt(r['ack_delay_p99_ms'], '.1f')} | {r['m_nonpositive']} | "
+            f"{rcol} | {load} |")
+    return "\n".join(lines)
+
+
+def margin_bisect(held_at: Any, hi: float, steps: int, lo: float = 0.0) -> dict[str, Any]:
+    """Bisection for the largest x in [lo, hi] where ``held_at(x)`` is True, assuming it holds below some
+    threshold and fails above it; ``steps`` midpoints are tried, the ends never. ``held_at`` returns
+    True / False, or None (the run failed: treated as not held, and counted). Returns the bracket
+    (``held_ms`` = largest x seen holding or None, ``failed_ms`` = smallest x seen failing or None), the
+    resolution and the tried points in order."""
+    if not (hi > lo) or steps < 1:
+        raise ValueError(f"margin bisection needs hi > lo and steps >= 1 (got lo={lo}, hi={hi}, steps={steps})")
+    a, b = lo, hi
+    held: float | None = None
+    failed: float | None = None
+    tried: list[tuple[float, bool | None]] = []
+    for _ in range(steps):
+        x = (a + b) / 2
+        ok = held_at(x)
+        tried.append((x, ok))
+        if ok:
+            a, held = x, x
+        else:
+            b, failed = x, x
+    return {"held_ms": held, "failed_ms": failed, "resolution_ms": (hi - lo) / 2 ** steps, "tried": tried,
+            "bracket_ms": [lo, hi]}
+
+
+def run_margin(horizon: float, seed: int, strategies: list[str] | None, max_ms: float, steps: int,
+               out: Path | None, keep_bags: bool, lock: str | None, rows: list[dict[str, Any]] | None = None,
+               results: list[dict[str, Any]] | None = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The delay margin per strategy (module docstring, 5.); returns (every cell's row, one result per strategy),
+    appending to ``rows`` / ``results`` if given (kept by a caller interrupted by SIGINT)."""
+    import tempfile
+
+    strats = [s for s in STRATEGIES if not strategies or s[0] in strategies]
+    unknown = sorted(set(strategies or []) - {s[0] for s in STRATEGIES})
+    if unknown:
+        raise SystemExit(f"bench_network: unknown strategy {unknown}; strategies: {[s[0] for s in STRATEGIES]}")
+    base = out or Path(tempfile.mkdtemp(prefix="pbetc-margin-"))
+    rows = [] if rows is None else rows
+    results = [] if results is None else results
+    total = len(strats) * steps
+    t0 = time.monotonic()
+    for strat in strats:
+        def held_at(x_ms: float, strat: tuple[str, str, float, float] = strat) -> bool | None:
+            n = len(rows) + 1
+            spec = f"controller>plant:delay={x_ms:g}ms"
+            fault = (f"delay{x_ms:g}ms", f"input link delay {x_ms:g} ms", [spec])
+            print(f"  cell {n}/{total} {strat[0]} at {x_ms:g} ms starting (elapsed "
+                  f"{(time.monotonic() - t0) / 60:.1f} min)", flush=True)
+            row = run_cell(fault, strat, horizon, seed, base / f"{strat[0]}-{x_ms:g}ms", keep_bags, False, lock)
+            row.update(margin_delay_ms=x_ms, held=barrier_held(row))
+            rows.append(row)
+            print(f"  [{n:2d}/{total}] {strat[0]:6s} input delay {x_ms:7.3f} ms: held {row['held']}; "
+                  f"{matrix_line(row)}  ({row['wall_s']:.0f} s, lock wait {row['lock_wait_s']:.0f} s, load1 "
+                  f"{row['load1_start']:.2f}->{_fmt(row.get('load1_end'), '.2f')}; elapsed "
+                  f"{(time.monotonic() - t0) / 60:.1f} min)", flush=True)
+            return row["held"]
+
+        res = margin_bisect(held_at, max_ms, steps)
+        res.update(strategy=strat[0], strategy_label=strat[1],
+                   errors=sum(1 for r in rows if r["strategy"] == strat[0] and r.get("error")))
+        results.append(res)
+    return rows, results
+
+
+def design_tau() -> float:
+    """The minimal dwell time tau (mdt) of the paper example's design, in seconds."""
+    from pbetc_core.config import load_config
+    from pbetc_ros import PAPER_EXAMPLE_YAML
+
+    return float(load_config(PAPER_EXAMPLE_YAML).design().tau)
+
+
+def margin_table(results: list[dict[str, Any]], tau_s: float, horizon: float, max_ms: float, steps: int) -> str:
+    tau_ms = 1e3 * tau_s
+    lines = ["Delay margin: largest fixed controller>plant delay (no jitter, rtf 1: wall = simulation time) at which",
+             f"the barrier held over {horizon:g} s (monitor and bag), bisection on [0, {max_ms:g}] ms, {steps} steps "
+             f"(resolution {max_ms / 2 ** steps:g} ms); dwell-time bound tau (mdt) = {tau_ms:.3f} ms",
+             "| strategy | margin: held at [ms] | failed at [ms] | margin / tau | tried (ms: held) |",
+             "| --- | --- | --- | --- | --- |"]
+    for r in results:
+        held, failed = r["held_ms"], r["failed_ms"]
+        held_s = "none tried held" if held is None else f"{held:g}"
+        failed_s = f"none up to {max_ms:g} (top untested)" if failed is None else f"{failed:g}"
+        ratio = "n/a" if held is None else f"{held / tau_ms:.2f}"
+        tried = ", ".join(f"{x:g}: {ok}" for x, ok in r["tried"])
+        err = f" ({r['errors']} failed runs, counted as not held)" if r.get("errors") else ""
+        lines.append(f"| {r['strategy']} | {held_s} | {failed_s} | {ratio} | {tried}{err} |")
     return "\n".join(lines)
 
 
@@ -378,7 +563,26 @@ def main() -> int:
     ap.add_argument("--strategies", nargs="+", metavar="S", help="matrix: only these (p-cetc p-petc p-stc)")
     ap.add_argument("--out", help="matrix: keep each cell's logs and summaries here")
     ap.add_argument("--keep-bags", action="store_true", help="matrix: keep each cell's bag (~100 MB per 1 kHz cell)")
+    ap.add_argument("--robust", action=argparse.BooleanOptionalAction, default=True,
+                    help="matrix: run each faulty cell again with the robust max{0, W} variant (default on)")
+    ap.add_argument("--lock", metavar="FILE", help="matrix/margin: hold an exclusive flock on FILE around each cell "
+                    "(e.g. /tmp/pbetc-heavy.lock), so other heavy runs interleave between cells")
+    ap.add_argument("--margin", action="store_true", help="find each strategy's delay margin by bisection (long)")
+    ap.add_argument("--margin-max-ms", type=float, default=200.0, help="margin: top of the bracket (default 200 ms)")
+    ap.add_argument("--margin-steps", type=int, default=5, help="margin: bisection steps (default 5)")
     args = ap.parse_args()
+    # "--cells ideal,loss5" and "--cells ideal loss5" both work
+    args.cells = [c for a in args.cells for c in a.split(",") if c] if args.cells else None
+    args.strategies = [c for a in args.strategies for c in a.split(",") if c] if args.strategies else None
+    if args.horizon <= 0:
+        ap.error(f"--horizon must be > 0 (got {args.horizon:g})")
+    if args.margin_max_ms <= 0 or args.margin_steps < 1:
+        ap.error(f"--margin-max-ms must be > 0 and --margin-steps >= 1 (got {args.margin_max_ms:g}, "
+                 f"{args.margin_steps})")
+    if args.matrix and args.margin:
+        ap.error("--matrix and --margin are separate runs; give one")
+    if args.margin:
+        return margin_main(args)
     if args.matrix:
         return matrix_main(args)
     t0 = time.monotonic()
@@ -402,25 +606,62 @@ def matrix_main(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     print(f"fault matrix at real-time factor 1, horizon {args.horizon:g} s, seed {args.seed}; load average before: "
           f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
+    rows: list[dict[str, Any]] = []
+    ceil: list[dict[str, Any]] = []
+    interrupted = False
     try:
-        rows = run_fault_matrix(args.horizon, args.seed, args.cells, args.strategies,
-                                Path(args.out) if args.out else None, args.keep_bags)
+        run_fault_matrix(args.horizon, args.seed, args.cells, args.strategies,
+                         Path(args.out) if args.out else None, args.keep_bags, args.robust, args.lock, rows)
         print("ceiling (1760-byte datagrams, ideal link):", flush=True)
-        ceil = ceiling_1760()
+        with cell_lock(args.lock):
+            ceil = ceiling_1760()
     except LabUnavailable as e:
         print(f"bench_network: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # the running cell's lab has torn down; report what finished
+        interrupted = True
+        print(f"\ninterrupted: {len(rows)} cells finished; the table below has those only", flush=True)
     print()
     print(matrix_table(rows))
     print(need_vs_ceiling(rows, ceil))
-    broke = [f"{r['fault_label']} x {r['strategy']} (worst V/barrier {_fmt(r['worst_ratio'], '.4f')})" for r in rows
+    broke = [f"{r['fault_label']} x {r['strategy']}{' robust' if r.get('robust') else ''} (worst V/barrier "
+             f"{_fmt(r['worst_ratio'], '.4f')})" for r in rows
              if r.get("barrier_monitor") is False or r.get("barrier_bag") is False]
     print("\nbarrier broke in: " + ("; ".join(broke) if broke else "no cell"))
     print(f"\n(wall {(time.monotonic() - t0) / 60:.1f} min; load average after: {os.getloadavg()[0]:.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps({"matrix": rows, "ceiling_1760": ceil, "horizon_s": args.horizon,
-                                               "seed": args.seed}, indent=1))
-    return 0
+                                               "seed": args.seed, "interrupted": interrupted}, indent=1))
+    return 130 if interrupted else 0
+
+
+def margin_main(args: argparse.Namespace) -> int:
+    t0 = time.monotonic()
+    tau = design_tau()
+    print(f"delay margin at real-time factor 1, horizon {args.horizon:g} s, seed {args.seed}, bracket [0, "
+          f"{args.margin_max_ms:g}] ms, {args.margin_steps} steps; tau (mdt) = {1e3 * tau:.3f} ms; load average "
+          f"before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
+    rows: list[dict[str, Any]] = []
+    results: list[dict[str, Any]] = []
+    interrupted = False
+    try:
+        run_margin(args.horizon, args.seed, args.strategies, args.margin_max_ms, args.margin_steps,
+                   Path(args.out) if args.out else None, args.keep_bags, args.lock, rows, results)
+    except LabUnavailable as e:
+        print(f"bench_network: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:  # the running cell's lab has torn down; report the finished strategies
+        interrupted = True
+        print(f"\ninterrupted: {len(rows)} cells finished ({len(results)} strategies complete; the rows above "
+              "bracket the others)", flush=True)
+    print()
+    print(margin_table(results, tau, args.horizon, args.margin_max_ms, args.margin_steps))
+    print(f"\n(wall {(time.monotonic() - t0) / 60:.1f} min; load average after: {os.getloadavg()[0]:.2f})")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"margin": results, "cells": rows, "tau_s": tau,
+                                               "horizon_s": args.horizon, "seed": args.seed,
+                                               "interrupted": interrupted}, indent=1))
+    return 130 if interrupted else 0
 
 
 if __name__ == "__main__":
