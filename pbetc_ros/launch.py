@@ -20,7 +20,8 @@ from typing import Any, Protocol
 
 from .summaries import NodeOutcome, read_summary
 
-__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement", "raise_if_exited"]
+__all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement", "raise_if_exited",
+           "dds_shm_files", "stale_dds_shm", "remove_stale_dds_shm"]
 
 LOG_TAIL_CHARS = 3000
 """How much of a node's log an outcome keeps (the end, where a crash shows)."""
@@ -131,6 +132,58 @@ def raise_if_exited(nodes: Sequence[NodeProcess], what: str) -> None:
                                f"its log:\n{n.output()[-4000:]}")
 
 
+SHM = Path("/dev/shm")
+_DDS_SHM_PREFIXES = ("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_")
+
+
+def dds_shm_files(prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES) -> set[str]:
+    """The Fast DDS shared-memory files (or others by ``prefixes``) in /dev/shm now (empty without it)."""
+    try:
+        return {n for n in os.listdir(SHM) if n.startswith(prefixes)}
+    except OSError:
+        return set()
+
+
+def _mapped_files(ignore_pids: frozenset[int] = frozenset()) -> set[str]:
+    """Every file some live process (but ``ignore_pids``) has mapped or open: a file in use is never removed."""
+    used: set[str] = set()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        if int(pid) in ignore_pids:
+            continue
+        try:
+            with open(f"/proc/{pid}/maps") as f:
+                used.update(line.split(None, 5)[5].strip() for line in f if len(line.split(None, 5)) == 6)
+            used.update(os.path.realpath(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd"))
+        except OSError:
+            continue
+    return used
+
+
+def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+                  ignore_pids: frozenset[int] = frozenset()) -> set[str]:
+    """The Fast DDS files (or others by ``prefixes``) created since ``before`` that no live process uses
+    (``ignore_pids``: processes about to exit, whose use does not count)."""
+    new = dds_shm_files(prefixes) - before
+    if not new:
+        return set()
+    used = _mapped_files(ignore_pids)
+    return {n for n in new if str(SHM / n) not in used}
+
+
+def remove_stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+                         ignore_pids: frozenset[int] = frozenset()) -> list[str]:
+    """Remove :func:`stale_dds_shm`: a SIGKILLed node leaves its segments and semaphores behind (a clean
+    exit removes them). Returns the names removed."""
+    removed = []
+    for name in sorted(stale_dds_shm(before, prefixes, ignore_pids)):
+        try:
+            (SHM / name).unlink()
+            removed.append(name)
+        except OSError:
+            pass
+    return removed
+
+
 class Graph:
     """A set of node processes sharing one private domain, parameter file and output folder
     (and, with a ``placement``, each on its emulated host)."""
@@ -146,6 +199,7 @@ class Graph:
         self.params_file, self.params = params_file, dict(params or {})
         self.nodes: dict[str, NodeProcess] = {}
         self.placement = placement
+        self._shm_before = dds_shm_files()
 
     def start(self, kind: str, name: str | None = None, label: str | None = None, **params: Any) -> NodeProcess:
         """Start ``pbetc_ros.<kind>`` in the graph's namespace; ``name`` renames the node (and its status),
@@ -173,7 +227,11 @@ class Graph:
                 finally:
                     stop_from(i + 1)
 
-        stop_from(0)
+        try:
+            stop_from(0)
+        finally:
+            if any(n.proc.returncode is not None and n.proc.returncode < 0 for n in self.nodes.values()):
+                remove_stale_dds_shm(self._shm_before)  # a node died by a signal: its Fast DDS files stay
         return codes
 
     def __enter__(self) -> Graph:
