@@ -117,16 +117,8 @@ def _per_axis(plt: Any, ok: Any, axis: str, out: Path) -> list[Path]:
         ax.plot(s.index, s["median"], "o-", label=name)
         if others:
             ax.fill_between(s.index, s["min"], s["max"], alpha=0.15)
-    ax.set_xscale(xscale, **xkw)
-    ax.set_yscale(_scale(ok["updates"].to_numpy())[0])
-    ax.set(xlabel=axis, ylabel="control updates", title=f"updates vs {axis}{others}")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / f"updates_vs_{_slug(axis)}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(_finish(plt, fig, ax, (xscale, xkw), _scale(ok["updates"].to_numpy())[0], axis, "control updates",
+                         f"updates vs {axis}{others}", out / f"updates_vs_{_slug(axis)}.png"))
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, g in ok.groupby("series"):
@@ -134,17 +126,23 @@ def _per_axis(plt: Any, ok: Any, axis: str, out: Path) -> list[Path]:
         s = s.sort_index()
         line, = ax.plot(s.index, s["avg"], "o-", label=f"{name} avg")
         ax.fill_between(s.index, s["lo"], s["hi"], alpha=0.15, color=line.get_color())
-    ax.set_xscale(xscale, **xkw)
-    ax.set_yscale("log")
-    ax.set(xlabel=axis, ylabel="dwell time [s]", title=f"average dwell (band: min-max dwell) vs {axis}")
+    paths.append(_finish(plt, fig, ax, (xscale, xkw), "log", axis, "dwell time [s]",
+                         f"average dwell (band: min-max dwell) vs {axis}", out / f"dwell_vs_{_slug(axis)}.png"))
+    return paths
+
+
+def _finish(plt: Any, fig: Any, ax: Any, xscale: tuple[str, dict[str, Any]], yscale: str, xlabel: str,
+            ylabel: str, title: str, path: Path) -> Path:
+    """Axes scales, labels, grid and legend of a per-axis plot; saved to ``path`` and closed."""
+    ax.set_xscale(xscale[0], **xscale[1])
+    ax.set_yscale(yscale)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = out / f"dwell_vs_{_slug(axis)}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    paths.append(path)
-    return paths
+    return path
 
 
 def _pareto(plt: Any, ok: Any, out: Path) -> Path:
