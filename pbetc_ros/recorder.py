@@ -47,7 +47,8 @@ class RecorderNode(PbetcNode):
         unknown = [n for n, r in zip(names, wanted) if r not in known]
         if unknown:
             raise ParameterError(f"violated: record.topics must be pbetc topics ({', '.join(known)}); got {unknown}")
-        topics = [known[r] for r in wanted]
+        # the profile with this loop's loop.profile_qos: the bag says what was offered, the reader matches it
+        topics = [self.profile_topic if known[r] == ms.PROFILE else known[r] for r in wanted]
         self.path = Path(output or time.strftime("pbetc_bag_%Y_%m_%d-%H_%M_%S"))
         custom = {CONFIG_KEY: self.cfg.to_yaml(), PROFILE_EVERY_KEY: str(self.profile_every),
                   "recorded_by": "pbetc_ros recorder"}
@@ -55,8 +56,7 @@ class RecorderNode(PbetcNode):
         if network:
             custom[NETWORK_KEY] = network
         try:
-            offered = [self.profile_topic if t == ms.PROFILE else t for t in topics]  # loop.profile_qos
-            self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in offered],
+            self.writer = BagWriter(self.path, [ChannelSpec.from_topic(t, self.get_namespace()) for t in topics],
                                     compression=compression, custom_data=custom)
         except BagError as exc:
             raise ParameterError(f"record.output / record.compression: {exc}") from None
@@ -65,8 +65,7 @@ class RecorderNode(PbetcNode):
         self.taker = rclpy.create_node(f"{self.get_name()}_take", context=self.context)
         self.subscriptions_to_take = []
         for topic in topics:
-            qos = (self.profile_topic if topic == ms.PROFILE else topic).qos_profile()  # loop.profile_qos
-            qos.depth = max(qos.depth, 1000)  # same policies as offered, a deep queue so bursts are not overwritten
+            qos = topic.qos_profile(depth=max(topic.qos.depth, 1000))  # as offered, a deep queue against bursts
             sub = self.taker.create_subscription(topic.msg_class(), topic.name, lambda msg: None, qos, raw=True)
             self.subscriptions_to_take.append((self.resolved(topic), sub))
         self.create_timer(0.002, self.take_all)
