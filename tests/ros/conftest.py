@@ -9,8 +9,6 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="the ROS tests need the [ros] extra (make test installs it)")
 
-from pbetc_ros.launch import dds_shm_files, remove_stale_dds_shm  # noqa: E402
-
 _domains = itertools.count()
 
 
@@ -28,10 +26,3 @@ def _ros_home(tmp_path, monkeypatch):
         monkeypatch.setenv("HOME", str(tmp_path))
 
 
-@pytest.fixture
-def shm_guard():
-    """SIGKILL leaves Fast DDS shared-memory files in /dev/shm: remove those the test created that no live
-    process uses any more."""
-    before = dds_shm_files()
-    yield
-    remove_stale_dds_shm(before)

@@ -144,7 +144,7 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path, domain_id):
     assert repair_bag(bag)["complete"] is True
 
 
-def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id, shm_guard):
+def test_sigkill_leaves_a_bag_that_repair_recovers(tmp_path, domain_id):
     graph, recorder = _start_recording(tmp_path, domain_id)
     with graph:
         recorder.proc.send_signal(signal.SIGKILL)

@@ -40,7 +40,7 @@ def kill(node):
     node.proc.wait(10)
 
 
-def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id, shm_guard):
+def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
     """The plant keeps its last input (never zero, never an older one); the new trigger starts a new epoch
     with an event at its first sample and a fresh barrier; the monitor reports the outage and judges the
     barrier per epoch, respected from the restart on."""
@@ -109,7 +109,7 @@ def test_plant_silence_is_stale_and_resuming_is_no_event_storm(tmp_path, domain_
     assert after["forced_events"] <= 1
 
 
-def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id, shm_guard):
+def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id):
     """Kill the plant and start another: the latched input reaches it before its clock starts (not at the
     next event, which can be seconds away), and the trigger starts a new loop on the new plant's samples."""
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
@@ -185,7 +185,7 @@ def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_i
         assert f"reliability: {1 if qos[ns] == 'reliable' else 2}\n" in offered, offered  # rosbag2's integers
 
 
-def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id, shm_guard):
+def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id):
     """SIGKILL of the monitor and the recorder leaves the loop alone; the restarted monitor gets the latched
     input, its acknowledgement and the trigger's status at once and joins the running loop (seeded from the
     trigger); the restarted recorder writes a new bag; the old one is readable after ``pbetc bag repair``."""
