@@ -117,6 +117,7 @@ def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id):
         watcher = StatusWatcher(domain_id)
         try:
             wait_sim_time(watcher, 15.0, [monitor, trigger, plant])
+            killed_wall = time.time()
             kill(plant)
             plant2 = graph.start("plant", label="plant_restarted", **{"loop.wait_for": ["trigger", "monitor"]})
             watcher.wait(lambda: values(watcher, "/", "trigger").get("plant_restarts", 0) >= 1, 60,
@@ -126,9 +127,12 @@ def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id):
             watcher.close()
     p2, t = plant2.summary(), trigger.summary()
     first = p2["inputs"][0]
-    # the trigger's latest decision when the new plant matched, latched: not the next event's
-    before = [r for r in t["sends"] if r["sent_wall"] < first["received_wall"]]
-    assert (first["epoch"], first["j"]) == (before[-1]["epoch"], before[-1]["j"]) and first["outcome"] == "applied"
+    # the input acting when the old plant died, latched: not the new loop's U_0, which the trigger decides on
+    # the new plant's first sample (and which may be published, still in flight, just before the latched
+    # input is taken), nor a later event
+    acting = [r for r in t["sends"] if r["sent_wall"] < killed_wall][-1]
+    assert (first["epoch"], first["j"]) == (acting["epoch"], acting["j"]) and first["outcome"] == "applied", \
+        (first, t["sends"])
     assert first["received_wall"] - p2["clock_started_wall"] < 3.0  # before its clock started, or just after
     assert first["applied_t"] == 0.0
 
@@ -165,7 +169,10 @@ def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_i
         assert applied == sorted(set(applied)) and set(applied) <= {(r["epoch"], r["j"]) for r in t["sends"]}, ns
         assert p["profile_messages_sent"] == 2001
         if qos[ns] == "reliable":  # every sample and every input arrives
-            assert t["updates"] == p["boundary_input_applied"] == monitor.summary()["updates"], ns
+            m = monitor.summary()
+            assert t["updates"] == p["boundary_input_applied"] == m["updates"], \
+                (ns, t["sends"], p["inputs"], {k: m[k] for k in ("boundary_input_received", "inputs_unseen",
+                                                                 "input_publishers", "actuation")})
             assert t["samples"] == 2001
         else:  # a lost sample is a gap: counted, and handled by the PETC gap rule (covered or a forced event)
             assert 0 < t["samples"] and t["samples"] + t["lost_samples"] <= 2001, t  # a lost last sample is unseen
