@@ -26,8 +26,8 @@ import msg_schemas as ms
 from pbetc_core.config import PAPER_EXAMPLE, Config
 from pbetc_core.validation import ParameterError
 
-__all__ = ["LOOP_DEFAULTS", "declare", "declare_parameters", "profile_publishers", "ready_peers", "wait_until",
-           "make_executor", "run_node", "CpuMeter", "require_positive"]
+__all__ = ["LOOP_DEFAULTS", "declare", "declare_parameters", "input_publishers", "profile_publishers", "ready_peers",
+           "wait_until", "make_executor", "run_node", "CpuMeter", "require_positive"]
 
 LOOP_DEFAULTS: dict[str, tuple[Any, str]] = {
     "loop.sensor_period": (0.0, "seconds of simulation time between profile samples; 0: dt (h for PETC)"),
@@ -117,11 +117,28 @@ def profile_publishers(node: Node) -> int:
     return int(getattr(node, "_pbetc_profile_publishers", 0))
 
 
-def ready_peers(statuses: dict[str, dict[str, Any]], wanted: Sequence[str] | set[str]) -> set[str]:
+def input_publishers(sub: Any) -> int:
+    """Publishers matched to a subscription of ``pbetc/boundary_input`` (the reader's side of the match).
+
+    The last count is kept, so counters still work while the context shuts down.
+    """
+    try:
+        sub._pbetc_matched = sub.get_publisher_count()
+    except Exception:  # noqa: BLE001 - the subscription is being destroyed at shutdown
+        pass
+    return int(getattr(sub, "_pbetc_matched", 0))
+
+
+def ready_peers(statuses: dict[str, dict[str, Any]], wanted: Sequence[str] | set[str],
+                inputs: bool = False) -> set[str]:
     """Status names in ``wanted`` (see :func:`msg_schemas.peer_status_name`) whose decoded /diagnostics
-    status says they see the profile publisher."""
+    status says they see the profile publisher; with ``inputs`` (a trigger is in the graph), a peer that
+    reports ``input_publishers`` (monitor, recorder) must also have matched the trigger's input writer, so
+    that it does not miss U_0 and the first events (the input is latched with depth 1: a late match gets
+    only the newest)."""
     return {name for name, status in statuses.items()
-            if name in wanted and status["values"].get("profile_publishers", 0) >= 1}
+            if name in wanted and status["values"].get("profile_publishers", 0) >= 1
+            and (not inputs or status["values"].get("input_publishers", 1) >= 1)}
 
 
 _STOP = threading.Event()

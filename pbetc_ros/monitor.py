@@ -31,7 +31,7 @@ import numpy as np
 import msg_schemas as ms
 from pbetc_core.lyapunov import PerformanceTracker, ProfileFunctionals, Samples
 
-from .common import profile_publishers, require_positive, run_node
+from .common import input_publishers, profile_publishers, require_positive, run_node
 from .node import PbetcNode, ProfileStream
 from .summaries import ActuationRecord, MonitorSummary
 from .telemetry import TelemetryPublisher, telemetry_rate
@@ -98,8 +98,8 @@ class MonitorNode(PbetcNode):
                                  self.profile_topic.qos_profile())
         # a deep reader history: the monitor needs every decision and every application, and a busy
         # monitor must not have one replaced in its queue by the next before it took it
-        self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name, self.on_input,
-                                 ms.BOUNDARY_INPUT.qos_profile(depth=1000))
+        self.input_sub = self.create_subscription(ms.BOUNDARY_INPUT.msg_class(), ms.BOUNDARY_INPUT.name,
+                                                  self.on_input, ms.BOUNDARY_INPUT.qos_profile(depth=1000))
         self.create_subscription(ms.APPLIED_INPUT.msg_class(), ms.APPLIED_INPUT.name, self.on_applied,
                                  ms.APPLIED_INPUT.qos_profile(depth=1000))
         self.create_subscription(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name, self.on_status,
@@ -172,7 +172,7 @@ class MonitorNode(PbetcNode):
                 if self.processed and self.epoch is not None and int(v["epoch"]) > self.epoch \
                         and t0 <= float(self.state.t):
                     self._replay_from(t0)
-            if "epoch" in v and "last_j" in v and (int(v["epoch"]), int(v["last_j"])) in self.decisions:
+            if "epoch" in v and "last_j" in v and self._decided((int(v["epoch"]), int(v["last_j"]))):
                 self.trigger_confirmed_t = max(self.trigger_confirmed_t, float(v.get("t", -1.0)))
             if {"t", "V", "W"} <= set(v) and float(v["t"]) >= 0:
                 self.trigger_reported[_ns(float(v["t"]))] = (float(v["V"]), float(v["W"]))
@@ -181,6 +181,15 @@ class MonitorNode(PbetcNode):
                                             int(v["epoch"]) if "epoch" in v else None)
             self.telemetry.on_trigger_status(v)
         self.drain()
+
+    def _decided(self, key: tuple[int, int]) -> bool:
+        """Whether the monitor knows of decision ``key``: its input, or its acknowledgement (an input the
+        latched depth-1 writer replaced before it reached this monitor still shows in the plant's ack)."""
+        return key in self.decisions or key in self.applied
+
+    def unseen_inputs(self) -> set[tuple[int, int]]:
+        """Decisions known only from their acknowledgement (their t_j, so their delay, is unknown)."""
+        return {k for k in self.applied if k[0] > 0 and k not in self.decisions}  # epoch 0: the plant's U = 0
 
     # -- processing -----------------------------------------------------------------------
     def _trigger_gone(self) -> bool:
@@ -328,7 +337,9 @@ class MonitorNode(PbetcNode):
             "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.buffer),
             "lost_samples": self.stream.lost, "gaps": self.stream.gaps, "longest_gap_s": self.stream.longest_gap,
             "rejected": self.stream.rejected + self.rejected_inputs,
-            "updates": len(self.decisions), "boundary_input_received": len(self.decisions),
+            "updates": len(self.decisions) + len(self.unseen_inputs()),
+            "boundary_input_received": len(self.decisions), "inputs_unseen": len(self.unseen_inputs()),
+            "input_publishers": input_publishers(self.input_sub),
             "acknowledged": len(self.applied), "epochs": self.epochs,
             "V": self.V if self.processed else None, "W": self.W if self.processed else None,
             "t": now_t if self.processed else -1.0,

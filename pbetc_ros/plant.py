@@ -75,7 +75,7 @@ class PlantNode(PbetcNode):
         self.delays: list[float] = []
         self.input_times: list[float] = []
         self.input_log: list[InputRecord] = []
-        self.peer_ready: set[str] = set()
+        self.peer_statuses: dict[str, dict[str, Any]] = {}
         self.peer_names = {self.peer_status(p) for p in self.peers}
         self.checker = ms.StreamChecker()
         self.warn = ms.RateLimitedWarner(lambda text: self.get_logger().warning(text), 2.0)
@@ -98,13 +98,32 @@ class PlantNode(PbetcNode):
         return u
 
     def on_status(self, msg: Any) -> None:
-        self.peer_ready |= ready_peers(ms.decode_status(msg), self.peer_names)
+        self.peer_statuses.update({k: v for k, v in ms.decode_status(msg).items() if k in self.peer_names})
+
+    def peers_ready(self) -> bool:
+        """Every peer sees the profile; monitor and recorder have also matched the input writer once a
+        trigger is in the graph (decided on the peers' latest statuses)."""
+        trigger_seen = self.count_publishers(ms.BOUNDARY_INPUT.name) > 0
+        return ready_peers(self.peer_statuses, self.peer_names, inputs=trigger_seen) >= self.peer_names
+
+    def trigger_has_decided(self) -> bool:
+        """Whether a trigger among the peers reports updates already (so it has a latched input)."""
+        return any(s["values"].get("node") == "trigger" and s["values"].get("updates", 0) >= 1
+                   for s in self.peer_statuses.values())
 
     def start(self, executor: Executor) -> None:
         timeout = self.loop["match_timeout"]
         wait_until(executor, lambda: self.profile_pub.get_subscription_count() >= len(self.peers)
-                   and self.peer_ready >= self.peer_names, timeout,
-                   f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}")
+                   and self.peers_ready(), timeout,
+                   f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name} (and of a monitor or recorder "
+                   f"to the trigger's {ms.BOUNDARY_INPUT.name})")
+        if self.held.epoch == 0 and self.trigger_has_decided():
+            # a restarted plant: the trigger's latched input is the one acting; take it before the first sample,
+            # on which the trigger starts a new loop, so that it is not overtaken by that loop's U_0
+            try:
+                wait_until(executor, lambda: self.held.epoch > 0, self.input_wait, "the trigger's latched input")
+            except TimeoutError as exc:
+                self.get_logger().warning(f"{exc}: starting without it")
         self.publish_sample()  # t = 0: the sample the trigger computes U_0 from (etcla)
         if self.wait_for_input and self.held.epoch == 0:
             # the paper's loop has U_0 acting from t = 0: the clock waits for it (a plant that runs open loop

@@ -27,7 +27,7 @@ from pbetc_core.validation import ParameterError
 
 from .analysis import NETWORK_KEY
 from .bag import CONFIG_KEY, PROFILE_EVERY_KEY, BagError, BagWriter, ChannelSpec
-from .common import profile_publishers, run_node
+from .common import input_publishers, profile_publishers, run_node
 from .node import PbetcNode
 from .summaries import RecorderSummary
 
@@ -90,6 +90,8 @@ class RecorderNode(PbetcNode):
     def counters(self) -> RecorderSummary:
         return {"node": "recorder", "cpu_s": self.cpu.seconds(), "bag": str(self.path),
                 "profile_publishers": profile_publishers(self),
+                "input_publishers": next((input_publishers(sub) for name, sub in self.subscriptions_to_take
+                                          if name == self.resolved(ms.BOUNDARY_INPUT)), None),
                 "received": dict(self.received), "written": dict(self.writer.counts),
                 "bytes": dict(self.writer.bytes), "profile_every": self.profile_every,
                 "written_total": sum(self.writer.counts.values())}

@@ -142,6 +142,8 @@ class MonitorSummary(TypedDict):
     rejected: int
     updates: int
     boundary_input_received: int
+    inputs_unseen: int  # decisions known only from the plant's acknowledgement (input never received)
+    input_publishers: int  # publishers matched to its pbetc/boundary_input subscription
     acknowledged: int
     epochs: int
     V: float | None
@@ -179,6 +181,7 @@ class RecorderSummary(TypedDict):
     cpu_s: float
     bag: str
     profile_publishers: int
+    input_publishers: int | None  # matched to its pbetc/boundary_input subscription (None: not recorded)
     received: dict[str, int]
     written: dict[str, int]
     bytes: dict[str, int]

@@ -149,3 +149,21 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
     assert s["barrier_violations"] > 0 and s["barrier_respected"] is False, s
     assert s["worst_V_over_barrier"] > 1 and s["epochs"] == 1
     assert "exceeds the barrier" in monitor.output()
+
+
+def test_ready_peers_wants_the_input_match_once_a_trigger_is_in_the_graph():
+    """The plant's start handshake (pbetc_ros.common.ready_peers): every peer sees the profile; with a
+    trigger in the graph, a peer that reports ``input_publishers`` must have matched its writer too (the
+    input is latched with depth 1, so a late match gets only the newest); a recorder that does not record
+    the input reports none and is not held to it."""
+    from pbetc_ros.common import ready_peers
+
+    statuses = {"pbetc/monitor": {"values": {"profile_publishers": 1, "input_publishers": 0}},
+                "pbetc/recorder": {"values": {"profile_publishers": 1}},
+                "pbetc/trigger": {"values": {"profile_publishers": 1}},
+                "pbetc/viz": {"values": {"profile_publishers": 0}}}
+    wanted = {"pbetc/monitor", "pbetc/recorder", "pbetc/trigger"}
+    assert ready_peers(statuses, wanted) == wanted
+    assert ready_peers(statuses, wanted, inputs=True) == {"pbetc/recorder", "pbetc/trigger"}
+    statuses["pbetc/monitor"]["values"]["input_publishers"] = 1
+    assert ready_peers(statuses, wanted | {"pbetc/viz"}, inputs=True) == wanted
