@@ -107,9 +107,9 @@ def delay_parts(run):
     for s in trig["sends"][1:]:
         r = got.get((s["epoch"], s["j"]))
         if r is None:
-            out.append({"j": s["j"], "applied": None})
+            out.append({"j": s["j"], "t_j": s["t_j"], "applied": None})
             continue
-        out.append({"j": s["j"], "trigger": round((s["sent_wall"] - wall0 - s["t_j"]) * 1e3, 1),
+        out.append({"j": s["j"], "t_j": s["t_j"], "trigger": round((s["sent_wall"] - wall0 - s["t_j"]) * 1e3, 1),
                     "network": round((r["received_wall"] - s["sent_wall"]) * 1e3, 1),
                     "plant": round((r["applied_t"] - (r["received_wall"] - wall0)) * 1e3, 1)})
     return out
@@ -182,7 +182,9 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     # the acknowledgement measures the link: every update's delay past the trigger's own reaction (sent ->
     # applied, network + the plant's sample) within 5 ms of 50 ms, and the typical whole delay too; the
     # trigger's reaction on these two shared cores is 1-5 ms, now and then more, and is not the network's
-    after_send = np.array([p["network"] + p["plant"] for p in parts if p.get("network") is not None]) / 1e3
+    # (the same updates: one decided in the last 50 ms lands after the plant's clock stopped at the horizon)
+    after_send = np.array([p["network"] + p["plant"] for p in parts
+                           if p.get("network") is not None and p["t_j"] < horizon - 0.1]) / 1e3
     assert len(after_send) >= len(delays) - 1 and np.all(np.abs(after_send - 0.050) <= 0.005), \
         f"sent -> applied {np.round(after_send * 1e3, 2).tolist()} ms; where the delays went: {parts}"
     assert abs(float(np.median(delays)) - 0.050) <= 0.005, \

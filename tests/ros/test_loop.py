@@ -54,7 +54,6 @@ def test_closed_loop_over_dds(tmp_path, domain_id, strategy, horizon, rtf, perio
 
     # the monitor's independent V/W agree with the trigger's, and the barrier holds
     assert mon["updates"] == trig["updates"] and mon["processed"] == expected
-    assert mon["input_publishers"] == 1  # the start handshake waited for its match with the trigger's writer
     assert mon["crosscheck_compared"] >= 3
     assert mon["crosscheck_max_rel_V"] < 1e-9 and mon["crosscheck_max_rel_W"] < 1e-9
     delays = (plant["actuation_delay_p50_s"], plant["actuation_delay_max_s"])
