@@ -9,9 +9,12 @@ seconds until it is acknowledged. Gaps in the sample stream follow the per-famil
 :mod:`pbetc_core.actuation` (covered by the bound (ineq), or one forced update). Malformed samples
 are rejected, counted and never produce an input.
 
-Every start of the process is a new epoch (and a fresh performance barrier from the V it sees at
-its first sample); the input the plant already holds, from a previous trigger, is learned from the
-latched acknowledgement. A plant that falls silent for ``loop.silence_timeout`` wall seconds makes
+Every start of the process is a new epoch (and a fresh performance barrier (asf) from the V it sees
+at the newest sample when it starts its loop); the input the plant already holds, from a previous
+trigger, is learned from the latched acknowledgement first, and the samples that arrived while it
+waited for that are history: U_0 from the oldest of them would act only when it reaches the plant,
+seconds of simulation later at a high real-time factor, while the plant drifted on the old input.
+A plant that falls silent for ``loop.silence_timeout`` wall seconds makes
 the status STALE; a plant whose time starts again from the beginning (it was restarted) restarts the
 loop (a new barrier, j continuing in the same epoch). An acknowledgement from a newer epoch means
 another trigger has replaced this one: it stops deciding and says so.
@@ -106,16 +109,14 @@ class TriggerNode(PbetcNode):
         self._step(s, self.stream.last_gap)
 
     def _start_loop(self) -> None:
-        """A new barrier at the first waiting sample, with the input the plant holds; then the rest."""
+        """A new barrier at the newest waiting sample, with the input the plant holds (module docstring)."""
         samples, self.waiting, self.first_sample_wall = self.waiting, [], None
         held = self.plant_holds.U if self.plant_holds is not None else 0.0
         self.act = ActuatedTrigger(self.scenario_.make_trigger(), held_U=held)
-        self.publish_input(self.act.start(samples[0]))
-        prev = float(samples[0].t[0])
-        for s in samples[1:]:
-            t = float(s.t[0])
-            self._step(s, t - prev if t - prev > 1.5 * self.period else 0.0)
-            prev = t
+        if len(samples) > 1:
+            self.get_logger().info(f"starting the loop at t = {float(samples[-1].t[0]):.4f} s, the newest of "
+                                   f"{len(samples)} samples received while waiting for the plant's acknowledgement")
+        self.publish_input(self.act.start(samples[-1]))
 
     def _step(self, s: Samples, gap: float) -> None:
         assert self.act is not None

@@ -42,7 +42,8 @@ def kill(node):
 
 def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
     """The plant keeps its last input (never zero, never an older one); the new trigger starts a new epoch
-    with an event at its first sample and a fresh barrier; the monitor reports the outage and judges the
+    with an event at its first sample (or the newest one once it knows what the plant holds) and a fresh
+    barrier; the monitor reports the outage and judges the
     barrier per epoch, respected from the restart on."""
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
         monitor, trigger, plant = start_loop(graph)
@@ -70,7 +71,10 @@ def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
     assert all(r["U"] != 0.0 for r in applied)
     assert t2["epoch"] > max(e for e, _ in keys if e != t2["epoch"])
     first_new = next(r for r in applied if r["epoch"] == t2["epoch"])
-    assert first_new["j"] == 0 and first_new["t_j"] == pytest.approx(t2["first_sample_t"])
+    # its first sample, or the newest one when it learned what the plant holds (a later one: the older ones
+    # are history, and U_0 decided from them would act only when it reaches the plant)
+    assert first_new["j"] == 0 and first_new["t_j"] == pytest.approx(t2["loop_start_t"])
+    assert t2["first_sample_t"] <= t2["loop_start_t"] <= t2["first_sample_t"] + 1.0, t2
     assert m["epochs"] == 2 and m["trigger_outages"] == 1 and m["trigger_outage_s"] > 0
     assert m["open_loop_s"] >= m["trigger_outage_s"]
     assert m["barrier_violations_by_epoch"].get(str(t2["epoch"]), 0) == 0
