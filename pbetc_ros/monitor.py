@@ -321,6 +321,7 @@ class MonitorNode(PbetcNode):
 
     def counters(self) -> MonitorSummary:
         records = self.actuation()
+        unseen = len(self.unseen_inputs())
         delays = np.array([r["delay_s"] for r in records if r["delay_s"] is not None])
         now_t = float(self.state.t) if self.processed else 0.0
         in_flight = sum(max(0.0, (r["applied_t"] if r["applied_t"] is not None else now_t) - r["t_j"])
@@ -337,8 +338,8 @@ class MonitorNode(PbetcNode):
             "node": "monitor", "cpu_s": self.cpu.seconds(), "processed": self.processed, "pending": len(self.buffer),
             "lost_samples": self.stream.lost, "gaps": self.stream.gaps, "longest_gap_s": self.stream.longest_gap,
             "rejected": self.stream.rejected + self.rejected_inputs,
-            "updates": len(self.decisions) + len(self.unseen_inputs()),
-            "boundary_input_received": len(self.decisions), "inputs_unseen": len(self.unseen_inputs()),
+            "updates": len(self.decisions) + unseen,
+            "boundary_input_received": len(self.decisions), "inputs_unseen": unseen,
             "input_publishers": input_publishers(self.input_sub),
             "acknowledged": len(self.applied), "epochs": self.epochs,
             "V": self.V if self.processed else None, "W": self.W if self.processed else None,

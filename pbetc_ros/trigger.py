@@ -50,7 +50,9 @@ class TriggerNode(PbetcNode):
             "decision; after it the trigger assumes the plant holds U = 0"))
         require_positive(("loop.resend_timeout", self.resend_timeout), ("loop.silence_timeout", self.silence_timeout),
                          ("loop.ack_wait", self.ack_wait))
-        self.waiting: list[Samples] = []  # samples before the plant's acknowledgement was heard
+        # the newest sample before the plant's acknowledgement was heard (the loop starts there), and how many came
+        self.waiting: Samples | None = None
+        self.waited = 0
         self.first_sample_wall: float | None = None
         self.scenario_ = scenario = self.scenario()
         self.design = scenario.design
@@ -97,7 +99,7 @@ class TriggerNode(PbetcNode):
         if self.superseded_by is not None:
             return
         if self.act is None:
-            self.waiting.append(s)
+            self.waiting, self.waited = s, self.waited + 1
             if self.plant_holds is None:  # what does the plant hold? its latched acknowledgement will say
                 self.first_sample_wall = self.first_sample_wall or time.monotonic()
                 if time.monotonic() - self.first_sample_wall < self.ack_wait:
@@ -110,13 +112,15 @@ class TriggerNode(PbetcNode):
 
     def _start_loop(self) -> None:
         """A new barrier at the newest waiting sample, with the input the plant holds (module docstring)."""
-        samples, self.waiting, self.first_sample_wall = self.waiting, [], None
+        s, waited = self.waiting, self.waited
+        assert s is not None
+        self.waiting, self.waited, self.first_sample_wall = None, 0, None
         held = self.plant_holds.U if self.plant_holds is not None else 0.0
         self.act = ActuatedTrigger(self.scenario_.make_trigger(), held_U=held)
-        if len(samples) > 1:
-            self.get_logger().info(f"starting the loop at t = {float(samples[-1].t[0]):.4f} s, the newest of "
-                                   f"{len(samples)} samples received while waiting for the plant's acknowledgement")
-        self.publish_input(self.act.start(samples[-1]))
+        if waited > 1:
+            self.get_logger().info(f"starting the loop at t = {float(s.t[0]):.4f} s, the newest of {waited} "
+                                   "samples received while waiting for the plant's acknowledgement")
+        self.publish_input(self.act.start(s))
 
     def _step(self, s: Samples, gap: float) -> None:
         assert self.act is not None
@@ -141,7 +145,7 @@ class TriggerNode(PbetcNode):
     def check_resend(self) -> None:
         """Resend the pending input after ``loop.resend_timeout``; start without the plant's
         acknowledgement once ``loop.ack_wait`` has passed (samples may have stopped coming)."""
-        if self.act is None and self.waiting and self.first_sample_wall is not None \
+        if self.act is None and self.waiting is not None and self.first_sample_wall is not None \
                 and time.monotonic() - self.first_sample_wall >= self.ack_wait:
             self.get_logger().warning(f"no acknowledgement from the plant within {self.ack_wait:g} s: "
                                       "assuming it holds U = 0")
@@ -160,7 +164,7 @@ class TriggerNode(PbetcNode):
             return
         if self.plant_holds is None or ack.key >= self.plant_holds.key:
             self.plant_holds = ack
-        if self.act is None and self.waiting:
+        if self.act is None and self.waiting is not None:
             self._start_loop()
         if ack.epoch > self.epoch and self.superseded_by is None:
             self.superseded_by = ack.epoch
