@@ -12,6 +12,16 @@ input; the samples since the event are kept, and m is re-integrated from t_a wit
 (:meth:`ActuatedTrigger.acknowledge`). The monitor recomputes the same m from the same
 acknowledgements with :class:`pbetc_core.lyapunov.PerformanceTracker` (``observe(..., applied=U)``).
 
+The barrier of a loop starts where the loop's first input acts: (asf) at its application t_a, with
+m = m0, V0 = V(t_a) and U_0 held from there on. The paper's t = 0 has U_0 acting at once (d = 0, W = 0);
+a trigger that starts on a running plant (a restart) decides U_0 at t_0 but the plant drifts on an
+input no decision of this loop chose until t_a. Anchored at t_0 (m = m0, W = 0 there), that drift
+counts against the new barrier: -rho d^2 with the large d of an old input drains m below 0 within
+one sample, and Gamma (mgw) then fires at every sample until m recovers (one 10 ms sample of delay
+after an open-loop drift: 46 updates instead of 2, ``tests/core/test_actuation.py``). Before t_a
+the loop is open (the monitor reports that time); from t_a on the guarantee is the paper's, with
+d(t_a) = U_0 - int k u(t_a) only the state's change over the delay.
+
 Rules across a gap in the sample stream (samples lost in the network, or a silent plant), per family:
 
 * **CETC** checks Gamma only at the samples it receives. A gap of length g after a sample where
@@ -95,7 +105,8 @@ class ActuatedTrigger:
         self._scheduled: tuple[float, float] | None = None  # (t_a, U) acknowledged ahead of its sample
         self._last: tuple[float, float, float] | None = None  # d, m, W at the last sample
         self._force_next = False
-        self.start_t: float | None = None  # the sample the barrier started at
+        self.start_t: float | None = None  # the sample of the first decision (U_0)
+        self.barrier_start_t: float | None = None  # where U_0 acted: the barrier starts there (module docstring)
 
     @property
     def state(self) -> PerformanceState:
@@ -192,8 +203,17 @@ class ActuatedTrigger:
         t_a, U = self._scheduled
         if float(s.t[0]) >= t_a * (1 - _TIME_TOL) - _TIME_TOL:
             self._scheduled = None
-            self.state.apply_input(U, s)
+            if self.barrier_start_t is None:
+                self._anchor(s, U)
+            else:
+                self.state.apply_input(U, s)
             self._settle(U)
+
+    def _anchor(self, s: Samples, U: float) -> None:
+        """The barrier (asf) starts at ``s``, where the loop's first input ``U`` acts (module docstring)."""
+        self.state.start(s)
+        self.state.apply_input(U, s)
+        self.barrier_start_t = float(s.t[0])
 
     def _settle(self, U: float) -> None:
         self.held_U = U
@@ -221,8 +241,11 @@ class ActuatedTrigger:
         if k < 0:  # older than every sample kept
             k = 0
             self.approximated += 1
-        st.restore(h.states[k])
-        st.apply_input(p.U, h.samples[k])
+        if self.barrier_start_t is None:  # the loop's first input: its barrier starts where it acted
+            self._anchor(h.samples[k], p.U)
+        else:
+            st.restore(h.states[k])
+            st.apply_input(p.U, h.samples[k])
         later = h.samples[k + 1:]
         if later:
             self.rewinds += 1

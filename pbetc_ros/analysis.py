@@ -58,7 +58,7 @@ class BagAnalysis(TypedDict, total=False):
     max_V_over_barrier_t: float | None  # simulation time of the worst ratio
     network: dict[str, Any] | None  # the lab's spec and seed (custom_data NETWORK_KEY), None off the lab
     profile_gaps: int
-    epochs: int  # trigger epochs seen (a networked bag: V and W recomputed with the applied inputs)
+    epochs: int  # trigger epochs whose inputs acted (a networked bag: V and W recomputed with the applied inputs)
     resends: int  # boundary-input messages that repeated an update already recorded
     traces: dict[str, Any]
     telemetry: TelemetryAnalysis
@@ -107,7 +107,6 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
     seen: set[tuple[int, int]] = set()  # (epoch, j): a resend is the same update again
     resends = 0
     acks: dict[tuple[int, int], tuple[int, float]] = {}  # (epoch, j) -> (applied at, ns; U), from pbetc/applied_input
-    epoch_first: dict[int, int] = {}  # epoch -> its first decision's stamp (ns): where its barrier starts
     rejected: dict[str, int] = {}
     telemetry = _TelemetryCollector()
     for msg in read_messages(bag_path):
@@ -131,7 +130,6 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
                 else:
                     seen.add(inp.key)
                     inputs.append((t_ns, inp.U, inp.j))
-                    epoch_first[inp.epoch] = min(epoch_first.get(inp.epoch, t_ns), t_ns)
             elif topic is ms.APPLIED_INPUT:
                 ack = ms.decode_boundary_input(obj)
                 acks[ack.key] = (t_ns, ack.U)
@@ -192,8 +190,9 @@ def analyze_bag(bag_path: Path | str) -> BagAnalysis:
             S = F(p_t, profiles)
             updates = {t for t, _, _ in inputs}
             if acks:  # a networked loop: the inputs act from when the plant applied them, barriers per epoch
-                V, W = _recompute_networked(tracker, S, p_ns, acks, epoch_first)
-                result["epochs"] = len(epoch_first)
+                starts = barrier_starts(acks)
+                V, W = _recompute_networked(tracker, S, p_ns, acks, starts)
+                result["epochs"] = len(starts)
             else:
                 V, W, _ = tracker.observe_all(S, np.array([int(t) in updates for t in p_ns]))
             barrier = tracker.state.barrier(p_t)
@@ -277,11 +276,21 @@ class _TelemetryCollector:
                 "offline_compared": self.compared, "max_rel_V_vs_offline": self.max_rel_V}
 
 
+def barrier_starts(acks: dict[tuple[int, int], tuple[int, float]]) -> dict[int, int]:
+    """Trigger epoch -> the sample (ns) where its first input acted, where its barrier starts
+    (:mod:`pbetc_core.actuation`); epoch 0 is the plant's own U = 0, no trigger's."""
+    out: dict[int, int] = {}
+    for (epoch, _), (t_ns, _) in acks.items():
+        if epoch > 0:
+            out[epoch] = min(out.get(epoch, t_ns), t_ns)
+    return out
+
+
 def _recompute_networked(tracker: PerformanceTracker, S: Samples, p_ns: np.ndarray,
                          acks: dict[tuple[int, int], tuple[int, float]],
                          epoch_first: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """V and W as the monitor computes them: m integrated with the input the plant applied from each
-    acknowledged sample on (pbetc/applied_input), a new barrier at the first sample of each trigger epoch."""
+    acknowledged sample on (pbetc/applied_input), a new barrier where each trigger epoch's first input acted."""
     applied = np.full(len(p_ns), np.nan)
     where = {int(t): i for i, t in enumerate(p_ns)}
     for key in sorted(acks):  # in order of (epoch, j): the newest application at a sample wins

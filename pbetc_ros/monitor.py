@@ -12,11 +12,12 @@ acknowledgements pair up whatever order DDS delivers the topics in.
 Reported besides V and W: the decided updates (``pbetc/boundary_input``), the actuation delay per
 update (application time minus t_j), gaps in the profile stream, the time in open loop (the plant
 running on an input older than the trigger's latest decision, plus the time without a live trigger),
-and the barrier judged per trigger epoch (a restarted trigger starts a new barrier from the V it sees;
-the monitor restarts its own at the same sample). V above the barrier is reported for every variant
-(the robust one tolerates W < 0 in its trigger, but whether V stayed below the barrier is still the
-truth). A monitor started late seeds m and the barrier from the trigger's status. The plant falling
-silent for ``loop.silence_timeout`` wall seconds makes the status STALE.
+and the barrier judged per trigger epoch (a restarted trigger starts a new barrier where its first
+input acted, :mod:`pbetc_core.actuation`; the monitor restarts its own at the same sample). V above
+the barrier is reported for every variant (the robust one tolerates W < 0 in its trigger, but
+whether V stayed below the barrier is still the truth). A monitor started late seeds m and the
+barrier from the trigger's status. The plant falling silent for ``loop.silence_timeout`` wall
+seconds makes the status STALE.
 """
 from __future__ import annotations
 
@@ -62,13 +63,14 @@ class MonitorNode(PbetcNode):
         self.state = self.tracker.state
         self.buffer: deque[Samples] = deque()
         self.decisions: dict[tuple[int, int], float] = {}  # (epoch, j) -> t_j
-        self.epoch_starts: dict[int, float] = {}  # epoch -> its first decision's t_j
+        self.epoch_starts: dict[int, float] = {}  # epoch -> where its barrier starts (its first input acted)
         self.applied: dict[tuple[int, int], tuple[float, float]] = {}  # (epoch, j) -> (t_a, U)
         self.applied_at: dict[int, float] = {}  # t_a in ns -> U applied from that sample on
         self.confirmed_t = -math.inf  # by the plant: every application up to it is known
         self.trigger_confirmed_t = -math.inf  # by the trigger: every decision up to it is known
         self._seed_candidate: tuple[float, float, float, int | None] | None = None
-        self.outage_samples: list[tuple[Samples, float | None]] = []
+        # samples processed without a live trigger: (sample, input applied there, input held before it)
+        self.outage_samples: list[tuple[Samples, float | None, float]] = []
         self.epoch: int | None = None  # the trigger epoch whose barrier is being judged
         self.epochs = 0
         self.held_U = 0.0
@@ -167,8 +169,8 @@ class MonitorNode(PbetcNode):
         if trig is not None:
             self.trigger_seen_wall = time.monotonic()
             v = trig["values"]
-            if "epoch" in v and "loop_start_t" in v and int(v["epoch"]) not in self.epoch_starts:
-                self.epoch_starts[int(v["epoch"])] = t0 = float(v["loop_start_t"])
+            if "epoch" in v and "barrier_start_t" in v and int(v["epoch"]) not in self.epoch_starts:
+                self.epoch_starts[int(v["epoch"])] = t0 = float(v["barrier_start_t"])
                 if self.processed and self.epoch is not None and int(v["epoch"]) > self.epoch \
                         and t0 <= float(self.state.t):
                     self._replay_from(t0)
@@ -207,9 +209,9 @@ class MonitorNode(PbetcNode):
                                       f"plant holds U = {self.held_U:.6g}")
 
     def _replay_from(self, t0: float) -> None:
-        """A new trigger whose first sample t0 was processed already (during the outage, with only the plant's
+        """A new trigger whose barrier start t0 was processed already (during the outage, with only the plant's
         confirmation): process the samples from t0 again, so its barrier starts where the trigger's did."""
-        kept = [(s, U) for s, U in self.outage_samples if float(s.t[0]) >= t0 - 1e-12]
+        kept = [row for row in self.outage_samples if float(row[0].t[0]) >= t0 - 1e-12]
         if not kept or _ns(float(kept[0][0].t[0])) != _ns(t0):
             self.get_logger().warning(f"a new trigger started at t = {t0:.4f} s, before the samples kept: its "
                                       "barrier is judged from the next sample on")
@@ -217,13 +219,14 @@ class MonitorNode(PbetcNode):
             return
         self.outage_samples = []
         self.processed -= len(kept)
-        for s, U in kept:
+        self.held_U = kept[0][2]  # what the plant held then, not what it holds after the samples processed since
+        for s, U, _ in kept:
             if U is not None:
                 self.applied_at[_ns(float(s.t[0]))] = U
             self._process(s)
 
     def _new_epoch_at(self, t: float) -> int | None:
-        """The epoch newer than the one judged whose first decision was taken at this sample, if any."""
+        """The epoch newer than the one judged whose barrier starts at this sample, if any."""
         for epoch, t0 in self.epoch_starts.items():
             if (self.epoch is None or epoch > self.epoch) and _ns(t0) == _ns(t):
                 return epoch
@@ -244,7 +247,7 @@ class MonitorNode(PbetcNode):
             self.tracker.restart()
         applied = self.applied_at.pop(key, None)
         if self.trigger_gone_since_t is not None:  # kept, in case the next trigger started at one of them
-            self.outage_samples.append((s, applied))
+            self.outage_samples.append((s, applied, self.held_U))
             if len(self.outage_samples) > 600_000:
                 del self.outage_samples[0]
         if self.tracker.samples == 0:
@@ -361,6 +364,9 @@ class MonitorNode(PbetcNode):
 
     def status(self, c: Any) -> tuple[int, str, float]:
         t = max(c["t"], 0.0)
+        deaf = self.deaf(self.stream.samples, c["profile_publishers"])
+        if deaf:
+            return ms.LEVEL_WARN, deaf, t
         if self.stream.samples and self.stream.silent_for() > self.silence_timeout:
             return ms.LEVEL_STALE, f"no profile sample for {self.stream.silent_for():.1f} s (plant silent)", t
         if self._trigger_gone():

@@ -17,7 +17,10 @@ from pbetc_core.validation import ParameterError
 from .common import CpuMeter, declare, declare_parameters
 from .summaries import status_values
 
-__all__ = ["PbetcNode", "ProfileStream"]
+__all__ = ["PbetcNode", "ProfileStream", "DEAF_AFTER_S"]
+
+DEAF_AFTER_S = 10.0
+"""Wall seconds a plant may be in the graph without a single sample arriving before a reader says it is deaf."""
 
 
 class PbetcNode(Node):
@@ -28,6 +31,8 @@ class PbetcNode(Node):
         super().__init__(name)
         self.cfg, self.loop = declare_parameters(self)
         self.cpu = CpuMeter()
+        self.started_wall = time.monotonic()
+        self._said_deaf = False
         self.finished = False
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
                                                 ms.DIAGNOSTICS.qos_profile())
@@ -55,6 +60,19 @@ class PbetcNode(Node):
         for name, value in scenario.design.chosen.items():
             self.get_logger().info(f"trigger.{name} not given: designed as {value:.6g}")
         return scenario
+
+    def deaf(self, samples: int, publishers: int) -> str | None:
+        """A plant publishes ``pbetc/profile`` yet no sample came in ``DEAF_AFTER_S`` s: the text saying so (also
+        logged, once), else None. Seen after a SIGKILL and restart over Fast DDS shared memory."""
+        if samples or publishers < 1 or time.monotonic() - self.started_wall < DEAF_AFTER_S:
+            return None
+        text = (f"a plant publishes pbetc/profile but no sample arrived in {DEAF_AFTER_S:g} s: it may still wait "
+                "for its peers, or this reader is deaf (started again after a crash, Fast DDS shared memory can do "
+                "that: eProsima/Fast-DDS#5053; FASTDDS_BUILTIN_TRANSPORTS=UDPv4 avoids it)")
+        if not self._said_deaf:
+            self._said_deaf = True
+            self.get_logger().warning(text)
+        return text
 
     def start(self, executor: Executor) -> None:
         """Called once before spinning; the plant waits for its peers here."""

@@ -85,7 +85,9 @@ class TriggerSummary(TypedDict):
     c: float
     sensor_period: float
     epoch: int
-    loop_start_t: float | None  # the sample its barrier started at (a restarted plant starts a new loop)
+    loop_start_t: float | None  # the sample of the loop's first decision U_0 (a restarted plant starts a new loop)
+    barrier_start_t: float | None  # where U_0 acted, the plant says: the loop's barrier starts there (None before)
+    waited_samples: int  # samples received while waiting for the plant's acknowledgement; the loop starts at the newest
     last_j: int | None  # the last event index decided in this epoch
     profile_publishers: int
     samples: int

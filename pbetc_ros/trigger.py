@@ -9,8 +9,9 @@ seconds until it is acknowledged. Gaps in the sample stream follow the per-famil
 :mod:`pbetc_core.actuation` (covered by the bound (ineq), or one forced update). Malformed samples
 are rejected, counted and never produce an input.
 
-Every start of the process is a new epoch (and a fresh performance barrier (asf) from the V it sees
-at the newest sample when it starts its loop); the input the plant already holds, from a previous
+Every start of the process is a new epoch: U_0 from the newest sample when it starts its loop, and a
+fresh performance barrier (asf) from the V where U_0 acted (the plant's acknowledgement says where;
+:mod:`pbetc_core.actuation`); the input the plant already holds, from a previous
 trigger, is learned from the latched acknowledgement first, and the samples that arrived while it
 waited for that are history: U_0 from the oldest of them would act only when it reaches the plant,
 seconds of simulation later at a high real-time factor, while the plant drifted on the old input.
@@ -53,6 +54,7 @@ class TriggerNode(PbetcNode):
         # the newest sample before the plant's acknowledgement was heard (the loop starts there), and how many came
         self.waiting: Samples | None = None
         self.waited = 0
+        self.waited_before_loop = 0  # how many the latest loop's start was the newest of
         self.first_sample_wall: float | None = None
         self.scenario_ = scenario = self.scenario()
         self.design = scenario.design
@@ -115,6 +117,7 @@ class TriggerNode(PbetcNode):
         s, waited = self.waiting, self.waited
         assert s is not None
         self.waiting, self.waited, self.first_sample_wall = None, 0, None
+        self.waited_before_loop = waited
         held = self.plant_holds.U if self.plant_holds is not None else 0.0
         self.act = ActuatedTrigger(self.scenario_.make_trigger(), held_U=held)
         if waited > 1:
@@ -188,6 +191,8 @@ class TriggerNode(PbetcNode):
             "node": "trigger", "cpu_s": self.cpu.seconds(), "strategy": str(self.scenario_.strategy),
             "c": self.scenario_.c, "sensor_period": self.period, "epoch": self.epoch,
             "loop_start_t": act.start_t if act is not None else None,
+            "barrier_start_t": act.barrier_start_t if act is not None else None,
+            "waited_samples": self.waited_before_loop,
             "last_j": self.j_offset + act.updates - 1 if act is not None else None,
             "profile_publishers": profile_publishers(self),
             "samples": self.stream.samples, "lost_samples": self.stream.lost, "gaps": self.stream.gaps,
@@ -201,8 +206,10 @@ class TriggerNode(PbetcNode):
             "late_updates": gaps.late_updates if gaps else 0, "rewinds": act.rewinds if act else 0,
             "plant_restarts": self.plant_restarts, "superseded_by": self.superseded_by,
             "plant_silent_s": self.stream.silent_for() if self.stream.samples else None,
-            # V, W, m at the last sample no acknowledgement can still change (t: its time; -1 before any)
-            "t": st.t if st is not None and final else (act.pending.t if act and act.pending else -1.0),
+            # V, W, m at the last sample no acknowledgement can still change (t: its time; -1 before any, and
+            # while the loop's first input is in flight: where its barrier starts is not known yet)
+            "t": st.t if st is not None and final else (act.pending.t if act and act.pending
+                                                         and act.barrier_start_t is not None else -1.0),
             "V": float(st.barrier(st.t) - st.W) if st is not None and final else None,
             "W": float(st.W) if st is not None and final else None,
             "m": float(st.m) if st is not None and final else None,
@@ -215,7 +222,8 @@ class TriggerNode(PbetcNode):
         if self.superseded_by is not None:
             return ms.LEVEL_ERROR, f"replaced by a newer trigger (epoch {self.superseded_by})", max(c["t"], 0.0)
         if self.stream.samples == 0:
-            return ms.LEVEL_WARN, "waiting for profile (no plant?)", 0.0
+            deaf = self.deaf(0, c["profile_publishers"])
+            return ms.LEVEL_WARN, deaf or "waiting for profile (no plant?)", 0.0
         if self.stream.silent_for() > self.silence_timeout:
             return ms.LEVEL_STALE, f"no profile sample for {self.stream.silent_for():.1f} s (plant silent)", \
                 max(c["t"], 0.0)

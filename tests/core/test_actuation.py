@@ -68,7 +68,9 @@ def test_m_integrates_the_input_the_plant_really_holds(apply_after, ack_after):
     assert act.updates >= 2 and len(applied) == act.updates
     tracker = PerformanceTracker(act.trigger.design, act.trigger.c)
     at = {round(t / DT): U for t, U in applied}
-    ms = [tracker.observe(s, applied=at.get(n, 0.0 if n == 0 else None))[2] for n, s in enumerate(rows)]
+    first = round(applied[0][0] / DT)  # the barrier starts where U_0 acted (the monitor's rule too)
+    assert act.barrier_start_t == pytest.approx(applied[0][0])
+    ms = [tracker.observe(s, applied=at.get(n))[2] if n >= first else None for n, s in enumerate(rows)]
     final = {n: m for n, m in m_trace}
     # settled samples (no update in flight) carry the re-integrated m of the tracker exactly
     n_last = len(rows) - 1
@@ -140,3 +142,46 @@ def test_simulate_actuated_lag_drains_m_and_lands_on_sample_instants():
         simulate_actuated(sc, 5.0, lag=-0.01)
     with pytest.raises(ParameterError, match="lag"):
         simulate_actuated(sc, 10.0, lag=lambda j: float("nan"))  # checked at the first update after U_0
+
+
+def restarted_loop(delay, drift=5.0, horizon=5.0):
+    """A trigger started on a plant that drifted ``drift`` s in open loop (U = 0 held), its U_0 acting
+    ``delay`` sensor periods late, later updates at once. Returns the trigger, U_0's application time
+    and how many settled samples had m <= 0."""
+    sc = paper_scenario("p-petc", 1.0, sensor_period=0.01)
+    F, model = ProfileFunctionals(sc.design), PlantModel(sc.design.plant, sc.dt)
+    every = round(sc.sensor_period / sc.dt)
+    u = np.array(sc.u0)
+    for _ in range(round(drift / sc.dt)):
+        u = model.step(u, 0.0)
+    act = ActuatedTrigger(sc.make_trigger(), held_U=0.0)
+    held, due, t_a0, m_nonpositive = 0.0, {}, None, 0
+    for n in range(round(horizon / sc.dt) + 1):
+        if n:
+            u = model.step(u, held)
+        if n % every:
+            continue
+        k, t = n // every, drift + n * sc.dt
+        s = F(t, u)
+        decision = act.start(s) if k == 0 else act.process(s)
+        if decision is not None:
+            due[k + (delay if decision.j == 0 else 0)] = (decision.j, decision.U)
+        if k in due:
+            j, held = due.pop(k)
+            t_a0 = t if t_a0 is None else t_a0
+            act.acknowledge(j, t)
+        m_nonpositive += act.pending is None and act.state.m <= 0
+    return act, t_a0, m_nonpositive
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_a_restarted_loop_starts_its_barrier_where_its_first_input_acts(delay):
+    """Anchored at the decision (W = 0 there), the drift on the old input until U_0 arrives drains m below 0
+    and the trigger fires at every sample (measured: 46 updates for one period of delay, 79 for three,
+    against 2); anchored where U_0 acted, the loop is the one an immediate U_0 gives."""
+    at_once, _, _ = restarted_loop(0)
+    act, t_a0, m_nonpositive = restarted_loop(delay)
+    assert act.start_t == pytest.approx(5.0) and act.barrier_start_t == pytest.approx(t_a0)
+    assert t_a0 == pytest.approx(5.0 + 0.01 * delay)
+    assert m_nonpositive == 0
+    assert act.updates == at_once.updates

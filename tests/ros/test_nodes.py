@@ -35,6 +35,29 @@ def _wait_status(watcher, name, predicate, timeout, what, nodes):
     watcher.wait(lambda: predicate(watcher.values(name)), timeout, what, nodes)
 
 
+def test_a_reader_with_a_plant_in_the_graph_but_no_sample_says_it_may_be_deaf(tmp_path, domain_id):
+    """A profile publisher that never publishes (a plant waiting for its peers, or a reader left deaf after a
+    crash): trigger and monitor name both causes on /diagnostics, after DEAF_AFTER_S."""
+    from pbetc_ros.node import DEAF_AFTER_S
+
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2}) as graph:
+        nodes = [graph.start("trigger"), graph.start("monitor")]
+        watcher = StatusWatcher(domain_id)
+        try:
+            watcher.node.create_publisher(ms.PROFILE.msg_class(), ms.PROFILE.name, ms.PROFILE.qos_profile())
+            for name in ("pbetc/trigger", "pbetc/monitor"):
+                _wait_status(watcher, name, lambda v: v.get("profile_publishers", 0) >= 1, 30,
+                             f"{name} to see the publisher", nodes)
+            for name in ("pbetc/trigger", "pbetc/monitor"):
+                watcher.wait(lambda name=name: "no sample arrived" in watcher.latest.get(name, {}).get("message", ""),
+                             DEAF_AFTER_S + 20, f"{name} to say no sample arrived", nodes)
+                status = watcher.latest[name]
+                assert status["level"] == ms.LEVEL_WARN and "Fast-DDS#5053" in status["message"], status
+        finally:
+            watcher.close()
+        assert graph.stop() == {"trigger": 0, "monitor": 0}
+
+
 def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, domain_id):
     graph = Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2})
     trigger = graph.start("trigger")
@@ -136,7 +159,7 @@ def test_monitor_checks_the_barrier_for_the_robust_variant_too(tmp_path, domain_
             prof.publish(ms.encode_profile(i * 0.001, u0 * (1 + 20 * i * 0.001)))  # grows: V rises above the barrier
         t_end = (n - 1) * 0.001
         diag.publish(ms.encode_status("pbetc/trigger", ms.LEVEL_OK, "fake", {
-            "t": t_end, "epoch": epoch, "loop_start_t": 0.0, "last_j": 0}, t_end))
+            "t": t_end, "epoch": epoch, "loop_start_t": 0.0, "barrier_start_t": 0.0, "last_j": 0}, t_end))
         diag.publish(ms.encode_status("pbetc/plant", ms.LEVEL_OK, "fake", {
             "sim_time": t_end, "held_epoch": epoch, "held_j": 0, "finished": True}, t_end))  # nothing more to apply
         _wait_status(watcher, "pbetc/monitor", lambda v: v.get("processed", 0) >= n, 30,

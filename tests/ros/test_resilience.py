@@ -12,6 +12,7 @@ from pbetc_ros.launch import Graph
 from pbetc_ros.summaries import status_key
 
 PETC = {"trigger.strategy": "p-petc", "trigger.c": 1.0, "loop.sensor_period": 0.01, "loop.telemetry_period": 0.2}
+RESTART = {**PETC, "loop.real_time_factor": 5.0}
 
 
 def start_loop(graph, record=False, **plant):
@@ -35,6 +36,32 @@ def wait_sim_time(watcher, t, nodes, ns="/", timeout=90):
                  timeout, f"the plant in {ns} to reach t = {t:g} s, with trigger and monitor statuses heard", nodes)
 
 
+def crash_safe(graph):
+    """UDP only for the nodes of a test that SIGKILLs one and starts it again: over Fast DDS shared memory a
+    reader restarted after a crash can match its writer and yet never receive a sample (eProsima/Fast-DDS
+    #5053; seen here once in 40 restarts: the new trigger heard nothing in 60 s). Not what these tests are
+    about; README "Known limits" tells users."""
+    graph.env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    return graph
+
+
+def recorder_settled(watcher, ns):
+    """A predicate: true once two successive statuses of the recorder in ``ns`` report the same profile count
+    (call it after the plant finished; statuses are events, one every ``loop.telemetry_period``)."""
+    name, key = ms.peer_status_name(ns, "recorder"), status_key("received", f"{ns}/pbetc/profile")
+    seen = {"status": None, "count": None}
+
+    def settled():
+        status = watcher.latest.get(name)
+        if status is None or status is seen["status"]:
+            return False
+        count = status.get("values", {}).get(key)
+        done = count is not None and count == seen["count"]
+        seen.update(status=status, count=count)
+        return done
+    return settled
+
+
 def kill(node):
     node.proc.send_signal(signal.SIGKILL)
     node.proc.wait(10)
@@ -45,7 +72,7 @@ def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
     with an event at its first sample (or the newest one once it knows what the plant holds) and a fresh
     barrier; the monitor reports the outage and judges the
     barrier per epoch, respected from the restart on."""
-    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+    with crash_safe(Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, RESTART)) as graph:
         monitor, trigger, plant = start_loop(graph)
         watcher = StatusWatcher(domain_id)
         try:
@@ -74,7 +101,12 @@ def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
     # its first sample, or the newest one when it learned what the plant holds (a later one: the older ones
     # are history, and U_0 decided from them would act only when it reaches the plant)
     assert first_new["j"] == 0 and first_new["t_j"] == pytest.approx(t2["loop_start_t"])
-    assert t2["first_sample_t"] <= t2["loop_start_t"] <= t2["first_sample_t"] + 1.0, t2
+    assert t2["waited_samples"] >= 1 and t2["loop_start_t"] >= t2["first_sample_t"], t2
+    if t2["gaps"] == 0:  # the newest of the samples that came while it waited, not the oldest
+        newest = t2["first_sample_t"] + (t2["waited_samples"] - 1) * t2["sensor_period"]
+        assert t2["loop_start_t"] == pytest.approx(newest, abs=1e-6), t2
+    # its barrier starts where U_0 acted, not where it was decided (pbetc_core.actuation)
+    assert t2["barrier_start_t"] == pytest.approx(first_new["applied_t"]), t2
     assert m["epochs"] == 2 and m["trigger_outages"] == 1 and m["trigger_outage_s"] > 0
     assert m["open_loop_s"] >= m["trigger_outage_s"]
     assert m["barrier_violations_by_epoch"].get(str(t2["epoch"]), 0) == 0
@@ -116,7 +148,7 @@ def test_plant_silence_is_stale_and_resuming_is_no_event_storm(tmp_path, domain_
 def test_restarted_plant_gets_the_acting_input_at_once(tmp_path, domain_id):
     """Kill the plant and start another: the latched input reaches it before its clock starts (not at the
     next event, which can be seconds away), and the trigger starts a new loop on the new plant's samples."""
-    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+    with crash_safe(Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, RESTART)) as graph:
         monitor, trigger, plant = start_loop(graph)
         watcher = StatusWatcher(domain_id)
         try:
@@ -157,8 +189,11 @@ def test_two_namespaced_loops_on_one_domain_do_not_cross_talk(tmp_path, domain_i
             watcher.wait(lambda ns=ns: bool(values(watcher, ns, "plant").get("finished")), 90,
                          f"the plant in {ns} to reach the horizon", everything)
         for ns in graphs:
-            watcher.wait(lambda ns=ns: values(watcher, ns, "recorder").get(
-                status_key("received", f"{ns}/pbetc/profile"), 0) >= 2001, 30, f"the recorder in {ns}", everything)
+            if qos[ns] == "reliable":
+                watcher.wait(lambda ns=ns: values(watcher, ns, "recorder").get(
+                    status_key("received", f"{ns}/pbetc/profile"), 0) >= 2001, 30, f"the recorder in {ns}", everything)
+            else:  # a lost sample never comes: done once two statuses after the plant finished show one count
+                watcher.wait(recorder_settled(watcher, ns), 30, f"the recorder in {ns} to settle", everything)
     finally:
         watcher.close()
         for g in graphs.values():
@@ -203,7 +238,7 @@ def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id):
     from pbetc_ros.analysis import analyze_bag
     from pbetc_ros.bag import repair_bag
 
-    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {**PETC, "loop.real_time_factor": 5.0}) as graph:
+    with crash_safe(Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, RESTART)) as graph:
         recorder, monitor, trigger, plant = start_loop(graph, record=True)
         watcher = StatusWatcher(domain_id)
         try:
