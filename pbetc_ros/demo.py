@@ -265,8 +265,11 @@ def run_graph(out: Path, params_file: str, *, strategy: str, c: float | None, ho
             try:
                 watcher.close()
             finally:
-                if loop is not None:
-                    loop.close()
+                try:
+                    if loop is not None:
+                        loop.close()
+                finally:  # the watcher (and the lab's relay) were the last users of the nodes' port files
+                    graph.remove_stale_shm()
     outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
     result: dict[str, Any] = {"codes": codes, "wall_s": wall_s, "domain_id": graph.domain_id, "outcomes": outcomes,
                               **{name: o["summary"] for name, o in outcomes.items()}}

@@ -170,18 +170,33 @@ def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXE
     return {n for n in new if str(SHM / n) not in used}
 
 
-def remove_stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
-                         ignore_pids: frozenset[int] = frozenset()) -> list[str]:
-    """Remove :func:`stale_dds_shm`: a SIGKILLed node leaves its segments and semaphores behind (a clean
-    exit removes them). Returns the names removed."""
+def orphan_port_mutexes(before: set[str]) -> set[str]:
+    """Port semaphores ``sem.fastrtps_port<N>_mutex`` created since ``before`` whose port segment
+    ``fastrtps_port<N>`` is gone and that no live process uses. A clean exit removes both, but a port's
+    semaphore outlives its segment when another participant still had it open as its owner exited (seen
+    once under a CPU hog, left by the test process's own status watcher); removing a segment or a
+    semaphore whose segment exists could break a live participant, so nothing else is touched."""
+    files = dds_shm_files()
+    return {n for n in stale_dds_shm(before) if n.startswith("sem.fastrtps_port") and n.endswith("_mutex")
+            and n.removeprefix("sem.").removesuffix("_mutex") not in files}
+
+
+def _unlink(names: set[str]) -> list[str]:
     removed = []
-    for name in sorted(stale_dds_shm(before, prefixes, ignore_pids)):
+    for name in sorted(names):
         try:
             (SHM / name).unlink()
             removed.append(name)
         except OSError:
             pass
     return removed
+
+
+def remove_stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+                         ignore_pids: frozenset[int] = frozenset()) -> list[str]:
+    """Remove :func:`stale_dds_shm`: a SIGKILLed node leaves its segments and semaphores behind (a clean
+    exit removes them). Returns the names removed."""
+    return _unlink(stale_dds_shm(before, prefixes, ignore_pids))
 
 
 class Graph:
@@ -230,9 +245,16 @@ class Graph:
         try:
             stop_from(0)
         finally:
-            if any(n.proc.returncode is not None and n.proc.returncode < 0 for n in self.nodes.values()):
-                remove_stale_dds_shm(self._shm_before)  # a node died by a signal: its Fast DDS files stay
+            self.remove_stale_shm()
         return codes
+
+    def remove_stale_shm(self) -> list[str]:
+        """Remove what Fast DDS left in /dev/shm since the graph started: every unused file of ours if a node
+        died by a signal (it leaves its own), else only orphaned port semaphores (see
+        :func:`orphan_port_mutexes`). Call it again after closing a participant of this process."""
+        if any(n.proc.returncode is not None and n.proc.returncode < 0 for n in self.nodes.values()):
+            return remove_stale_dds_shm(self._shm_before)
+        return _unlink(orphan_port_mutexes(self._shm_before))
 
     def __enter__(self) -> Graph:
         return self

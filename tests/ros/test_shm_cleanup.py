@@ -1,0 +1,40 @@
+"""What a graph removes from /dev/shm: only files nobody uses, and after clean exits only orphaned port
+semaphores (pbetc_ros.launch). Port numbers above 65535 cannot be a real participant's."""
+import os
+
+import pytest
+
+from pbetc_ros.launch import SHM, dds_shm_files, orphan_port_mutexes
+
+pytestmark = pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm on this machine")
+
+
+@pytest.fixture
+def shm_names():
+    made = []
+
+    def make(name, keep_open=False):
+        path = SHM / name
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+        made.append((path, fd if keep_open else None))
+        if not keep_open:
+            os.close(fd)
+        return name
+
+    yield make
+    for path, fd in made:
+        if fd is not None:
+            os.close(fd)
+        path.unlink(missing_ok=True)
+
+
+def test_only_a_semaphore_whose_port_segment_is_gone_and_that_nobody_uses_is_an_orphan(shm_names):
+    before = dds_shm_files()
+    orphan = shm_names("sem.fastrtps_port99901_mutex")
+    with_segment = shm_names("sem.fastrtps_port99902_mutex")
+    shm_names("fastrtps_port99902")
+    in_use = shm_names("sem.fastrtps_port99903_mutex", keep_open=True)
+    found = orphan_port_mutexes(before)
+    assert orphan in found
+    assert with_segment not in found and "fastrtps_port99902" not in found and in_use not in found
+    assert orphan_port_mutexes(before | {orphan}) & {orphan} == set()  # older than the graph: not ours
