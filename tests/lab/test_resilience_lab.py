@@ -180,7 +180,8 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     delays = np.array([r["delay_s"] for r in records])
     parts = delay_parts(run)
     # the acknowledgement measures the link: no input crossed it (trigger's send -> plant's receipt, one
-    # wall clock) in less than the 50 ms it holds them, and the typical delay past the trigger's own reaction
+    # wall clock) in less than the 50 ms it holds them, less 5 ms for the trigger stamping its send after
+    # publish() returned (49.2 ms seen under a CPU hog), and the typical delay past the trigger's own reaction
     # (sent -> applied, network + the plant's sample) is 50 ms, as is the typical whole delay; the trigger's
     # reaction on these two shared cores is 1-5 ms, now and then more, and is not the network's; a busy
     # machine delays the userspace switch now and then (56 ms once under a CPU hog): lateness is load,
@@ -189,7 +190,7 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     kept = [p for p in parts if p.get("network") is not None and p["t_j"] < horizon - 0.1]
     network = np.array([p["network"] for p in kept]) / 1e3
     after_send = np.array([p["network"] + p["plant"] for p in kept]) / 1e3
-    assert len(after_send) >= len(delays) - 1 and np.all(network >= 0.0495) \
+    assert len(after_send) >= len(delays) - 1 and np.all(network >= 0.045) \
         and abs(float(np.median(after_send)) - 0.050) <= 0.003, \
         f"sent -> applied {np.round(after_send * 1e3, 2).tolist()} ms; where the delays went: {parts}"
     assert abs(float(np.median(delays)) - 0.050) <= 0.005, \

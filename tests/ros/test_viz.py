@@ -22,7 +22,7 @@ from pbetc_ros.viz import SUMMARY_SCHEMA
 from tests.ros.foxglove_client import SUBPROTOCOLS, FoxgloveClient
 from tests.ros.test_loop import simulate_like
 
-HORIZON, RTF, RATE = 6.0, 2.0, 20.0  # the horizon is on the telemetry grid: the last sample is a telemetry instant
+HORIZON, RTF, RATE = 6.0, 1.0, 20.0  # the horizon is on the telemetry grid: the last sample is a telemetry instant
 TELEMETRY = {t.resolved(): t for t in ms.TELEMETRY_TOPICS}
 SERVED = set(TELEMETRY) | {ms.BOUNDARY_INPUT.resolved(), ms.DIAGNOSTICS.resolved(), "/pbetc/viz/summary"}
 
