@@ -288,16 +288,17 @@ def barrier_starts(acks: dict[tuple[int, int], tuple[int, float]]) -> dict[int, 
 
 def _recompute_networked(tracker: PerformanceTracker, S: Samples, p_ns: np.ndarray,
                          acks: dict[tuple[int, int], tuple[int, float]],
-                         epoch_first: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+                         barrier_start_ns: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """V and W as the monitor computes them: m integrated with the input the plant applied from each
-    acknowledged sample on (pbetc/applied_input), a new barrier where each trigger epoch's first input acted."""
+    acknowledged sample on (pbetc/applied_input), a new barrier where each trigger epoch's first input acted
+    (``barrier_start_ns``, from :func:`barrier_starts`)."""
     applied = np.full(len(p_ns), np.nan)
     where = {int(t): i for i, t in enumerate(p_ns)}
     for key in sorted(acks):  # in order of (epoch, j): the newest application at a sample wins
         i = where.get(acks[key][0])
         if i is not None:
             applied[i] = acks[key][1]
-    starts = sorted(i for e, t in epoch_first.items() if e > 0 and (i := where.get(t)) is not None)
+    starts = sorted(i for t in barrier_start_ns.values() if (i := where.get(t)) is not None)
     bounds = [0, *[i for i in starts if i > 0], len(p_ns)]
     V, W = np.empty(len(p_ns)), np.empty(len(p_ns))
     held = 0.0

@@ -222,7 +222,7 @@ class TriggerNode(PbetcNode):
         if self.superseded_by is not None:
             return ms.LEVEL_ERROR, f"replaced by a newer trigger (epoch {self.superseded_by})", max(c["t"], 0.0)
         if self.stream.samples == 0:
-            deaf = self.deaf(0, c["profile_publishers"])
+            deaf = self.deaf(self.stream.samples, c["profile_publishers"])
             return ms.LEVEL_WARN, deaf or "waiting for profile (no plant?)", 0.0
         if self.stream.silent_for() > self.silence_timeout:
             return ms.LEVEL_STALE, f"no profile sample for {self.stream.silent_for():.1f} s (plant silent)", \
