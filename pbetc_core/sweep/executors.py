@@ -17,7 +17,7 @@ import contextlib
 import logging
 import os
 from collections import deque
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Iterator, Protocol
 
 from ..errors import ExecutorError, ParameterError
 from .extras import require_module
@@ -25,7 +25,8 @@ from .pool import MAX_ATTEMPTS, MAX_FUTILE_POOLS, WORKER_ENV, LocalPoolExecutor
 from .run import CellTask, failed_row, run_cell, run_cells
 
 __all__ = ["Executor", "InlineExecutor", "LocalPoolExecutor", "DaskExecutor", "MAX_ATTEMPTS", "MAX_FUTILE_POOLS",
-           "WORKER_ENV", "TASK_SECONDS", "MAX_BATCH", "batch_size", "default_workers"]
+           "WORKER_ENV", "TASK_SECONDS", "MAX_BATCH", "LOCAL_CLUSTER_CONFIG", "local_cluster", "batch_size",
+           "default_workers"]
 
 TASK_SECONDS = 1.0
 """Compute per Dask task: long enough that the scheduler's cost per task (tens of ms here) is a few
@@ -33,6 +34,27 @@ percent, short enough that a worker that dies loses about a second of work."""
 
 MAX_BATCH = 256
 """Cells per Dask task at most (very cheap cells, e.g. invalid ones)."""
+
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ": dict(WORKER_ENV),
+}
+"""Dask settings of the LocalCluster that ``--dask`` starts, measured on 150 cells of 500 s against the
+local pool (``scripts/bench_sweep.py``, 2 workers):
+
+- a cell holds the GIL in Python most of the time, and each server's 20 ms event-loop tick, the 10 ms
+  statistical profiler and the 100 ms / 500 ms monitors take it from the cell (2 idle workers over 10 s:
+  0.6 s of CPU per worker and 0.77 s in the client with Dask's defaults, 0.06 s and 0.12 s with these);
+  0.75-0.77 of the pool's rate became 0.85-0.87;
+- the workers' environment is the pool's (:data:`~.pool.WORKER_ENV`, one BLAS thread) without Dask's
+  ``MALLOC_TRIM_THRESHOLD_=65536``: setting it turns off glibc's adaptive mmap threshold, so every array
+  of the engine's larger temporaries is mapped and faulted in afresh; 0.96 of the pool's rate.
+
+Workers of a cluster started by hand (``--scheduler``) keep their own settings: docs/sweeps.md gives the
+same ones as environment variables."""
 
 OnResult = Callable[[dict[str, Any]], None]
 
@@ -82,9 +104,7 @@ class DaskExecutor:
         with contextlib.ExitStack() as stack:
             address: Any = self.scheduler
             if address is None:
-                address = stack.enter_context(distributed.LocalCluster(
-                    n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                address = stack.enter_context(local_cluster(self.workers))
             try:
                 client = stack.enter_context(distributed.Client(address, timeout="20s"))
             except (OSError, TimeoutError) as exc:
@@ -95,6 +115,18 @@ class DaskExecutor:
                 run.run()
             finally:
                 self.description += f", {run.batches} tasks for {len(tasks)} cells"
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int) -> Iterator[Any]:
+    """A Dask LocalCluster of ``workers`` single-threaded processes on 127.0.0.1, with
+    :data:`LOCAL_CLUSTER_CONFIG` (its nannies pass the settings to the worker processes)."""
+    dask = require_module("dask", "pbetc sweep --dask")
+    distributed = require_module("distributed", "pbetc sweep --dask")
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), distributed.LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+            silence_logs=logging.ERROR) as cluster:
+        yield cluster
 
 
 def batch_size(cell_seconds: float | None, pending: int, threads: int) -> int:

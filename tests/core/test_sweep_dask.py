@@ -46,6 +46,20 @@ def test_a_local_cluster_gives_the_local_pools_table(tmp_path):
     pd.testing.assert_frame_equal(deterministic(a), deterministic(b))
 
 
+def test_the_local_cluster_runs_its_workers_without_the_per_tick_callbacks():
+    """--dask starts its workers with LOCAL_CLUSTER_CONFIG (no 10 ms profiler, a 1 s tick), not Dask's
+    defaults: the settings reach the worker processes, which is what a cell pays for."""
+    import dask
+
+    from pbetc_core.sweep.executors import LOCAL_CLUSTER_CONFIG, local_cluster
+
+    assert dask.config.get("distributed.admin.tick.interval") != LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"]
+    with local_cluster(2) as cluster, distributed.Client(cluster) as client:
+        seen = client.run(lambda: {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG})
+    assert len(seen) == 2 and all(got == LOCAL_CLUSTER_CONFIG for got in seen.values()), seen
+    assert dask.config.get("distributed.admin.tick.interval") != LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"]
+
+
 @pytest.fixture
 def cluster():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
