@@ -13,12 +13,16 @@ progress; the relay stays on ``monitor`` (it reads only statuses and /clock, and
 would add one more copy of the trigger's status to that link). Each host has one lab address
 (198.18.0.1, .2, .3) and no route out of the lab.
 
-DDS in the lab (``dds_environment``): ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4`` (no shared memory, which
-processes on one machine would otherwise use and which no impairment would touch),
+DDS in the lab (``dds_environment``): ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``,
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_STATIC_PEERS`` = the other hosts' lab
 addresses. With that range rmw_fastrtps clears the multicast discovery locators and announces the
 participant by unicast to 127.0.0.1 (the participants of one host) and to each static peer, so no
-multicast is sent or needed (the switch's multicast counters stay 0, tested).
+multicast is sent or needed (the switch's multicast counters stay 0, tested). It also keeps Fast DDS's
+shared-memory transport, whatever FASTDDS_BUILTIN_TRANSPORTS or an XML profile says (rmw_fastrtps 8.4,
+measured: each participant's segment and port files in /dev/shm, none with the SUBNET range). Fast DDS
+uses it only between participants with the same host id, a hash of the interface addresses: the nodes
+of one lab host, never across an emulated link (the lab's outage and loss tests would fail otherwise).
+The run's teardown removes those files (:meth:`pbetc_ros.launch.Graph.remove_stale_shm`).
 
 Watching the loop: the demo process lives in the root namespace and cannot join the lab's DDS, so
 a ``pbetc_ros.relay`` process runs on host ``monitor`` and prints every /diagnostics status as a JSON
