@@ -126,7 +126,8 @@ class Authenticator:
 
     def __init__(self, key: Key) -> None:
         self.key = key
-        self._tag_field = f"{VERSION}:{key.id}:"
+        self._key_id = key.id  # a SHA-256 of the secret: once, not per message
+        self._tag_field = f"{VERSION}:{self._key_id}:"
 
     def tag(self, topic: str, frame: str, msg: Any) -> str:
         return hmac.digest(self.key.secret, content(topic, frame, msg), "sha256")[:TAG_BYTES].hex()
@@ -149,8 +150,8 @@ class Authenticator:
         key_id, _, tag = rest.partition(":")
         if version != VERSION:
             raise DecodeError("unauthenticated", f"unknown mac format {version!r}")
-        if key_id != self.key.id:
-            raise DecodeError("wrong_key", f"signed with key {key_id!r}, this loop's is {self.key.id}")
+        if key_id != self._key_id:
+            raise DecodeError("wrong_key", f"signed with key {key_id!r}, this loop's is {self._key_id}")
         if not hmac.compare_digest(tag, self.tag(topic, frame, msg)):
             raise DecodeError("bad_mac", "the tag does not match the content")
         name, fields = split_frame(frame)
