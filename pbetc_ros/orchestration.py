@@ -294,6 +294,9 @@ class ClosedLoop:
         plant = graph.nodes["plant"]
         watcher.wait(lambda: number(watcher.values("pbetc/plant"), "profile_messages_sent") > 0, self.START_TIMEOUT,
                      "the plant to start (discovery of trigger and monitor)", nodes)
+        # every participant's /dev/shm files as the loop runs: a node that ends by itself before the stop leaves
+        # a port segment behind when a peer still maps it as it exits, and the stop would not see its files
+        graph.note_shm_users({n.proc.pid for n in graph.nodes.values() if n.alive()} | {watcher.pid})
         if lab is not None:
             lab.clock_started()
         if self.hooks.after_start is not None:
