@@ -20,6 +20,7 @@ Keys are 32 random bytes in a file of 64 hex digits, readable by its owner only 
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import os
@@ -55,8 +56,8 @@ class Key:
     secret: bytes
     path: str = ""
 
-    @property
-    def id(self) -> str:
+    @functools.cached_property
+    def id(self) -> str:  # a SHA-256 of the secret: once per key, not per verified message
         return hashlib.sha256(self.secret).hexdigest()[:8]
 
     def __repr__(self) -> str:  # never print the secret
@@ -126,8 +127,7 @@ class Authenticator:
 
     def __init__(self, key: Key) -> None:
         self.key = key
-        self._key_id = key.id  # a SHA-256 of the secret: once, not per message
-        self._tag_field = f"{VERSION}:{self._key_id}:"
+        self._tag_field = f"{VERSION}:{key.id}:"
 
     def tag(self, topic: str, frame: str, msg: Any) -> str:
         return hmac.digest(self.key.secret, content(topic, frame, msg), "sha256")[:TAG_BYTES].hex()
@@ -150,8 +150,8 @@ class Authenticator:
         key_id, _, tag = rest.partition(":")
         if version != VERSION:
             raise DecodeError("unauthenticated", f"unknown mac format {version!r}")
-        if key_id != self._key_id:
-            raise DecodeError("wrong_key", f"signed with key {key_id!r}, this loop's is {self._key_id}")
+        if key_id != self.key.id:
+            raise DecodeError("wrong_key", f"signed with key {key_id!r}, this loop's is {self.key.id}")
         if not hmac.compare_digest(tag, self.tag(topic, frame, msg)):
             raise DecodeError("bad_mac", "the tag does not match the content")
         name, fields = split_frame(frame)
