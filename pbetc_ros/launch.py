@@ -186,6 +186,14 @@ def orphan_port_mutexes(before: set[str]) -> set[str]:
             and n.removeprefix("sem.").removesuffix("_mutex") not in files}
 
 
+def with_port_companions(names: set[str]) -> set[str]:
+    """``names`` and, for each port segment ``fastrtps_port<N>`` among them, its lock ``fastrtps_port<N>_el`` and
+    its semaphore ``sem.fastrtps_port<N>_mutex``: a participant maps those only while it opens the port, so a
+    look at its mappings can miss them while the segment is there."""
+    ports = {n for n in names if n.startswith("fastrtps_port") and n.removeprefix("fastrtps_port").isdigit()}
+    return names | {f"{n}_el" for n in ports} | {f"sem.{n}_mutex" for n in ports}
+
+
 def _process_tree(roots: set[int]) -> set[int]:
     """``roots`` and their live descendants (a node placed on a lab host runs under a wrapper)."""
     children: dict[int, list[int]] = {}
@@ -314,7 +322,9 @@ class Graph:
         :func:`orphan_port_mutexes`). Call it again after closing a participant of this process."""
         if any(n.proc.returncode is not None and n.proc.returncode < 0 for n in self.nodes.values()):
             return remove_stale_dds_shm(self._shm_before)
-        return _unlink((stale_dds_shm(self._shm_before) & self._shm_used) | orphan_port_mutexes(self._shm_before))
+        # the graph's own files first: a port segment removed here turns its semaphore into an orphan
+        removed = _unlink(stale_dds_shm(self._shm_before) & with_port_companions(self._shm_used))
+        return removed + _unlink(orphan_port_mutexes(self._shm_before))
 
     def __enter__(self) -> Graph:
         return self

@@ -38,3 +38,15 @@ def test_only_a_semaphore_whose_port_segment_is_gone_and_that_nobody_uses_is_an_
     assert orphan in found
     assert with_segment not in found and "fastrtps_port99902" not in found and in_use not in found
     assert orphan_port_mutexes(before | {orphan}) & {orphan} == set()  # older than the graph: not ours
+
+
+def test_a_port_of_the_graph_goes_with_its_lock_and_semaphore_but_nothing_else(shm_names, tmp_path):
+    from pbetc_ros.launch import Graph
+
+    graph = Graph(tmp_path, domain_id=0)
+    ours = [shm_names(n) for n in ("fastrtps_port99904", "fastrtps_port99904_el", "sem.fastrtps_port99904_mutex")]
+    other = [shm_names(n) for n in ("fastrtps_port99905", "sem.fastrtps_port99905_mutex")]
+    graph.note_shm_users(set())  # nothing mapped: the graph knows only what it is told
+    graph._shm_used.add("fastrtps_port99904")  # as if a node had mapped the segment when it was noted
+    assert sorted(graph.remove_stale_shm()) == sorted(ours)
+    assert all((SHM / n).exists() for n in other)
