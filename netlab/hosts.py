@@ -181,7 +181,7 @@ class Lab:
         self._state = "running"
         self._install_handlers()
         try:
-            reaper.reap()
+            reaper.reap(leave_to_switch=True)  # a lab whose switch runs is being removed by it
             self._create_hosts()
             self._start_switch()
         except BaseException:

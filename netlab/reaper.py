@@ -107,15 +107,24 @@ def destroy(lab_id: str, record: dict[str, Any] | None = None, grace: float = 0.
         pass
 
 
-def reap(only: str | None = None, include_live: bool = False) -> list[str]:
+def switch_alive(record: dict[str, Any] | None) -> bool:
+    """Whether the lab's switch runs: it removes its own lab when its owner dies, and exits after that."""
+    pid = (record or {}).get("switch_pid")
+    return bool(pid) and netns.alive(int(pid), (record or {}).get("switch_start"))
+
+
+def reap(only: str | None = None, include_live: bool = False, leave_to_switch: bool = False) -> list[str]:
     """Remove the labs whose owner process is gone (or lab ``only``; with ``include_live`` even if
-    its owner runs). Returns the ids removed."""
+    its owner runs). ``leave_to_switch``: not a lab whose switch still runs (it is removing that lab
+    itself; a second reaper would kill it halfway and race it). Returns the ids removed."""
     removed = []
     for lab_id in sorted(known_labs()):
         if only is not None and lab_id != only:
             continue
         record = read_record(lab_id)
         if not include_live and owner_alive(lab_id, record):
+            continue
+        if leave_to_switch and switch_alive(record):
             continue
         destroy(lab_id, record)
         removed.append(lab_id)

@@ -145,6 +145,20 @@ def test_sigkilled_owner_is_cleaned_up_by_its_switch():
     assert leftovers(info) == []
 
 
+def test_a_lab_start_leaves_a_dead_owners_lab_to_its_running_switch():
+    proc, info = start_owner("wait")
+    os.kill(info["switch_pid"], signal.SIGSTOP)  # the switch is slow to notice: another lab starts meanwhile
+    try:
+        proc.kill()
+        proc.wait(timeout=10)
+        assert reap(only=info["lab_id"], leave_to_switch=True) == []
+        assert netns.alive(info["switch_pid"]) and leftovers(info), "the running switch was not left its own lab"
+    finally:
+        os.kill(info["switch_pid"], signal.SIGCONT)
+    assert netns.wait_gone([info["switch_pid"]], 20.0) == [], "the switch outlived its owner"
+    assert leftovers(info) == []
+
+
 def test_reaper_removes_the_lab_of_a_sigkilled_owner_and_switch():
     proc, info = start_owner("wait")
     os.kill(info["switch_pid"], signal.SIGKILL)
