@@ -109,8 +109,9 @@ def destroy(lab_id: str, record: dict[str, Any] | None = None, grace: float = 0.
 
 def switch_alive(record: dict[str, Any] | None) -> bool:
     """Whether the lab's switch runs: it removes its own lab when its owner dies, and exits after that."""
-    pid = (record or {}).get("switch_pid")
-    return bool(pid) and netns.alive(int(pid), (record or {}).get("switch_start"))
+    record = record or {}
+    pid = record.get("switch_pid")
+    return pid is not None and netns.alive(int(pid), record.get("switch_start"))
 
 
 def reap(only: str | None = None, include_live: bool = False, leave_to_switch: bool = False) -> list[str]:
