@@ -5,7 +5,9 @@ For each family (P-CETC at a 1 ms sensor period, P-PETC at 10 ms, P-STC at its c
 runs uncapped in lockstep (``loop.pacing: lockstep``, real-time factor 0) with the monitor, then with monitor
 and recorder, then with monitor, recorder and the viz node (no client), all in one run of this script. Each
 row: the reached real-time factor (simulated seconds over the plant's wall seconds), the seconds the plant
-waited per participant, and the mismatches with ``pbetc simulate`` (event times and inputs; goal 0).
+waited per participant, and the mismatches with ``pbetc simulate`` (event times and inputs; goal 0); then each
+node's CPU per sample and the factor that CPU allows on this machine's cores (an upper bound: every node busy
+all the time, nothing else running, no round trip).
 Goals on the 2-core reference machine: at least 5 for P-CETC at 1 ms and at least 50 for P-PETC at 10 ms with
 monitor and recorder.
 
@@ -34,6 +36,20 @@ FAMILIES = {
     "stc": dict(strategy="p-stc", period=None, horizon=200.0),
 }
 SETS = (("monitor", False, False), ("monitor+recorder", True, False), ("monitor+recorder+viz", True, True))
+
+
+GOALS = {"cetc": 5.0, "petc": 50.0}
+CORES = len(os.sched_getaffinity(0))
+
+
+def cpu_bound(run: dict, period: float, samples: int) -> dict:
+    """CPU milliseconds per sample of each node (its process, DDS threads included, from its first sample), and
+    the real-time factor those allow on this machine's cores if nothing else ran and no node ever waited:
+    CORES * period / (their sum per sample)."""
+    per = {name: 1e3 * float(s["cpu_s"]) / max(samples, 1) for name, s in run.items()
+           if isinstance(s, dict) and "cpu_s" in s}
+    total = sum(per.values())
+    return {"cpu_ms_per_sample": per, "cpu_bound_real_time_factor": CORES * period * 1e3 / total if total else 0.0}
 
 
 def mismatches(trigger: dict, strategy: str, period: float | None, horizon: float) -> int:
@@ -68,13 +84,22 @@ def main() -> int:
                        "reached_real_time_factor": plant["reached_real_time_factor"], "wall_s": plant["wall_s"],
                        "blocked_s": plant["blocked_s"], "lost": trig["lost_samples"],
                        "mismatches": mismatches(trig, spec["strategy"], spec["period"], spec["horizon"]),
-                       "codes": run["codes"]}
+                       "codes": run["codes"], **cpu_bound(run, trig["sensor_period"], trig["samples"])}
                 rows.append(row)
                 blocked = ", ".join(f"{k} {v:.1f}" for k, v in row["blocked_s"].items())
+                cpu = ", ".join(f"{k} {v:.2f}" for k, v in row["cpu_ms_per_sample"].items())
                 print(f"{fam:5s} {label:22s} rtf {row['reached_real_time_factor']:7.2f}  wall {row['wall_s']:6.1f} s"
                       f"  updates {row['updates']:4d}  lost {row['lost']}  mismatches {row['mismatches']}"
                       f"  plant waited for: {blocked}", flush=True)
+                print(f"      CPU ms per sample: {cpu}; {CORES} cores bound the factor to "
+                      f"{row['cpu_bound_real_time_factor']:.2f}", flush=True)
     print(f"load average after: {os.getloadavg()[0]:.2f}")
+    for fam, goal in GOALS.items():
+        row = next((r for r in rows if r["family"] == fam and r["participants"] == "monitor+recorder"), None)
+        if row is not None:
+            met = "met" if row["reached_real_time_factor"] >= goal else "MISSED"
+            print(f"goal {fam} rtf>={goal:g} with monitor and recorder: {met} (reached "
+                  f"{row['reached_real_time_factor']:.2f}, CPU bound {row['cpu_bound_real_time_factor']:.2f})")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0 if all(r["mismatches"] == 0 for r in rows) else 1

@@ -101,9 +101,11 @@ def test_full_loss_plant_to_controller_the_trigger_receives_nothing(tmp_path, do
                          >= sent, 30.0, "the monitor to receive every profile")
         finally:
             graph.stop()
+            graph.note_shm_users({watcher.pid})  # the watcher and the lab's relay are the ports' last users
             watcher.close()
     finally:
         stats = loop.close()
+        graph.remove_stale_shm()  # as pbetc_ros.orchestration.ClosedLoop does once they are gone
     trig = graph.nodes["trigger"].summary()
     assert sent == 301 and trig["samples"] == 0 and trig["updates"] == 0
     # no sample reaches the trigger, so no U_0 reaches the plant: it waits loop.input_wait, then runs open loop
