@@ -24,7 +24,8 @@ def test_an_intruder_on_another_host_changes_nothing(tmp_path, domain_id, no_lef
         no_leftovers.note()
         lab = graph.placement
         with open(tmp_path / "intruder.log", "w") as log:
-            proc = lab.lab.popen("monitor", [sys.executable, str(INTRUDER), "--out", str(sent_path), "--rounds", "2"],
+            proc = lab.lab.popen("monitor", [sys.executable, str(INTRUDER), "--out", str(sent_path), "--rounds", "2",
+                                             "--readers", "2"],  # no recorder
                                  env=lab.node_env("intruder", graph.env), stdout=log, stderr=subprocess.STDOUT)
             try:
                 codes.append(proc.wait(90))

@@ -38,6 +38,8 @@ def main() -> int:
     p.add_argument("--same-key")
     p.add_argument("--unauthenticated", action="store_true")
     p.add_argument("--timeout", type=float, default=60.0)
+    p.add_argument("--readers", type=int, default=3,
+                   help="the loop's readers of inputs, acks and samples each: 3 with a recorder, 2 without")
     args = p.parse_args()
     rclpy.init()
     node = rclpy.create_node("intruder")
@@ -57,9 +59,12 @@ def main() -> int:
     pubs = {name: node.create_publisher(t.msg_class(), t.name, t.qos_profile(depth=1000))
             for name, t in (("input", ms.BOUNDARY_INPUT), ("ack", ms.APPLIED_INPUT), ("profile", ms.PROFILE),
                             ("progress", ms.PROGRESS))}
-    # readers to wait for: plant, monitor, recorder read inputs; trigger, monitor, recorder acks and samples;
-    # the plant (and the recorder, which records it if asked) reads progress
-    wanted = {"input": 3, "ack": 3, "profile": 3, "progress": 1}
+    # readers to wait for: plant, monitor (and recorder) read inputs; trigger, monitor (and recorder) acks and
+    # samples; the plant reads progress; and this node's own reader of inputs, acks and samples, which its
+    # writer matches too (without it in the count, three matches could be this node, the trigger and the
+    # recorder: a monitor matched after the forgeries went out skips them all, a volatile reader, and
+    # acknowledges them as if it had them)
+    wanted = {"input": args.readers + 1, "ack": args.readers + 1, "profile": args.readers + 1, "progress": 1}
     deadline = time.monotonic() + args.timeout
     while not (all(k in seen for k in ("input", "ack", "profile"))
                and all(pubs[k].get_subscription_count() >= n for k, n in wanted.items())):
