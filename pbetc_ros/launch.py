@@ -23,7 +23,7 @@ from typing import Any, Protocol
 from .summaries import NodeOutcome, read_summary
 
 __all__ = ["private_domain_id", "ros_environment", "NodeProcess", "Graph", "Placement", "raise_if_exited",
-           "dds_shm_files", "stale_dds_shm", "remove_stale_dds_shm"]
+           "dds_shm_files", "stale_dds_shm", "remove_stale_dds_shm", "signals_deferred"]
 
 LOG_TAIL_CHARS = 3000
 """How much of a node's log an outcome keeps (the end, where a crash shows)."""
@@ -236,7 +236,7 @@ def remove_stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_
 
 
 @contextmanager
-def _signals_deferred() -> Iterator[None]:
+def signals_deferred() -> Iterator[None]:
     """SIGINT, SIGTERM and SIGHUP that arrive inside the block are delivered after it, to the handlers in place
     before (main thread only: elsewhere Python runs no signal handlers anyway)."""
     if threading.current_thread() is not threading.main_thread():
@@ -282,14 +282,14 @@ class Graph:
             placement = self.placement
             env = placement.node_env(kind, self.env)
             wrap = lambda argv: placement.node_argv(kind, argv)  # noqa: E731
-        with _signals_deferred():  # a Ctrl-C inside Popen would leave the node running, known to nobody
+        with signals_deferred():  # a Ctrl-C inside Popen would leave the node running, known to nobody
             node = NodeProcess(kind, self.out, env, self.params_file, {**self.params, **params}, name,
                                self.namespace, label, wrap)
             self.nodes[node.name] = node
         return node
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
-        """Stop every node (last started first); an interrupted stop still stops the others."""
+        """Stop every node (last started first); SIGINT, SIGTERM and SIGHUP meanwhile are delivered afterwards."""
         codes: dict[str, int] = {}
         nodes = list(reversed(list(self.nodes.items())))
 
@@ -301,13 +301,14 @@ class Graph:
                 finally:
                     stop_from(i + 1)
 
-        live = {n.proc.pid for n in self.nodes.values() if n.alive()}
-        if live:
-            self.note_shm_users(live)
-        try:
-            stop_from(0)
-        finally:
-            self.remove_stale_shm()
+        with signals_deferred():  # a second Ctrl-C is taken once every node is stopped and its files removed
+            live = {n.proc.pid for n in self.nodes.values() if n.alive()}
+            if live:
+                self.note_shm_users(live)
+            try:
+                stop_from(0)
+            finally:
+                self.remove_stale_shm()
         return codes
 
     def note_shm_users(self, pids: set[int]) -> None:

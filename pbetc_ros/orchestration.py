@@ -39,7 +39,7 @@ from pbetc_core.validation import ParameterError
 
 from .authentication import new_run_id
 from .lab import LabLoop, placement_for
-from .launch import Graph, NodeProcess, private_domain_id, raise_if_exited
+from .launch import Graph, NodeProcess, private_domain_id, raise_if_exited, signals_deferred
 from .summaries import (
     MonitorSummary,
     NodeOutcome,
@@ -220,7 +220,8 @@ class ClosedLoop:
             params.update({"loop.key_file": str(key.resolve()), "loop.run_id": run_id})
         graph = Graph(self.out, self.params_file, o.domain_id if o.domain_id is not None else private_domain_id(),
                       params, placement=lab)
-        with ExitStack() as teardown:  # in reverse: nodes, watcher, lab, /dev/shm
+        teardown = ExitStack()  # in reverse: nodes, watcher, lab, /dev/shm
+        try:
             # the watcher (and the lab's relay) were the last users of the nodes' port files
             teardown.callback(graph.remove_stale_shm)
             if lab is not None:
@@ -232,6 +233,11 @@ class ClosedLoop:
             teardown.callback(graph.note_shm_users, {watcher.pid})
             teardown.callback(self._stop, graph)
             wall_s = self._run(graph, watcher, lab)
+        finally:
+            # a second Ctrl-C (or a SIGTERM after it) is taken once everything is stopped and removed: raised
+            # inside the teardown it would leave the nodes running and their files behind
+            with signals_deferred():
+                teardown.close()
         outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
         result: RunResult = {"codes": self.codes, "wall_s": wall_s, "domain_id": graph.domain_id,
                              "outcomes": outcomes}

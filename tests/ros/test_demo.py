@@ -115,3 +115,46 @@ def test_sigterm_to_the_demo_stops_every_node(tmp_path, domain_id):
     while processes_naming(str(out)) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert processes_naming(str(out)) == [], "nodes left behind by a SIGTERMed demo"
+
+
+def test_ctrl_c_pressed_again_while_the_demo_stops_still_stops_every_node(tmp_path, domain_id):
+    """An impatient user presses Ctrl-C again and again while the nodes are being stopped: those SIGINTs are taken
+    once the teardown is done, not in the middle of it (which left the nodes not yet stopped running)."""
+    import signal
+    import time
+
+    from tests.lab.conftest import processes_naming
+
+    out = tmp_path / "out"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "600", "--no-record",
+                             "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while len(processes_naming(str(out))) < 3:  # plant, trigger and monitor are up
+            assert proc.poll() is None and time.monotonic() < deadline, "the demo's nodes did not start in 120 s"
+            time.sleep(0.2)
+        # one SIGINT every 10 ms until the first node is gone (the teardown has begun and got as far as stopping
+        # nodes), then ten more: every step of the teardown up to there gets one
+        deadline, extra = time.monotonic() + 60, 10
+        while extra and proc.poll() is None:
+            assert time.monotonic() < deadline, "no node stopped within 60 s of the first SIGINT"
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.01)
+            if len(processes_naming(str(out))) < 3:
+                extra -= 1
+        try:
+            _, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the demo did not end within 120 s of its last SIGINT")
+        running = processes_naming(str(out))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in processes_naming(str(out)):
+            os.kill(pid, signal.SIGKILL)  # the test's own nodes, if the demo could not stop them
+    assert running == [], f"nodes left behind by Ctrl-C pressed during the teardown: {running}"
+    # 130 from "pbetc: interrupted", or the death by SIGINT of a process that got one more after its teardown
+    assert proc.returncode in (130, -signal.SIGINT), err.decode()[-2000:]
+    assert "Traceback" not in err.decode(), err.decode()[-2000:]
