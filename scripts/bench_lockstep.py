@@ -33,7 +33,7 @@ from pbetc_ros.orchestration import LoopOptions, run_graph  # noqa: E402
 FAMILIES = {
     "cetc": dict(strategy="p-cetc", period=0.001, horizon=10.0),
     "petc": dict(strategy="p-petc", period=0.01, horizon=200.0),
-    "stc": dict(strategy="p-stc", period=None, horizon=200.0),
+    "stc": dict(strategy="p-stc", period=None, horizon=20.0),  # its coarsest period is 1 ms: 20,001 samples
 }
 SETS = (("monitor", False, False), ("monitor+recorder", True, False), ("monitor+recorder+viz", True, True))
 
@@ -43,8 +43,9 @@ CORES = len(os.sched_getaffinity(0))
 
 
 def cpu_bound(run: dict, period: float, samples: int) -> dict:
-    """CPU milliseconds per sample of each node (its process, DDS threads included, from its first sample), and
-    the real-time factor those allow on this machine's cores if nothing else ran and no node ever waited:
+    """CPU milliseconds per sample of each node: its process's CPU from its first sample on (DDS threads, timers
+    and statuses included, which run by wall time) over the samples; and the real-time factor that much CPU
+    per sample allows on this machine's cores if nothing else ran and no node ever waited:
     CORES * period / (their sum per sample)."""
     per = {name: 1e3 * float(s["cpu_s"]) / max(samples, 1) for name, s in run.items()
            if isinstance(s, dict) and "cpu_s" in s}
