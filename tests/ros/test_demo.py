@@ -82,6 +82,28 @@ def test_a_node_that_dies_is_reported_as_crashed_not_as_zeros(tmp_path, domain_i
     json.dumps(summary, allow_nan=False)
 
 
+def _demo_with_nodes_up(out, domain_id):
+    """A long ``pbetc demo`` writing to ``out``, once its plant, trigger and monitor processes are up."""
+    import signal
+    import time
+
+    from tests.lab.conftest import processes_naming
+
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "600", "--no-record",
+                             "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while len(processes_naming(str(out))) < 3:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            proc.wait()
+            for pid in processes_naming(str(out)):
+                os.kill(pid, signal.SIGKILL)  # the nodes that did start
+            pytest.fail("the demo's nodes did not start in 120 s")
+        time.sleep(0.2)
+    return proc
+
+
 def test_sigterm_to_the_demo_stops_every_node(tmp_path, domain_id):
     """The nodes run in their own sessions; a SIGTERM to ``pbetc demo`` (a job scheduler's timeout) ends the run
     as Ctrl-C does and leaves no node behind."""
@@ -91,14 +113,8 @@ def test_sigterm_to_the_demo_stops_every_node(tmp_path, domain_id):
     from tests.lab.conftest import processes_naming
 
     out = tmp_path / "out"
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
-    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "600", "--no-record",
-                             "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _demo_with_nodes_up(out, domain_id)
     try:
-        deadline = time.monotonic() + 120
-        while len(processes_naming(str(out))) < 3:  # plant, trigger and monitor are up
-            assert proc.poll() is None and time.monotonic() < deadline, "the demo's nodes did not start in 120 s"
-            time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
         try:
             proc.communicate(timeout=120)
@@ -126,14 +142,8 @@ def test_ctrl_c_pressed_again_while_the_demo_stops_still_stops_every_node(tmp_pa
     from tests.lab.conftest import processes_naming
 
     out = tmp_path / "out"
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
-    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "600", "--no-record",
-                             "--out", str(out), "--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _demo_with_nodes_up(out, domain_id)
     try:
-        deadline = time.monotonic() + 120
-        while len(processes_naming(str(out))) < 3:  # plant, trigger and monitor are up
-            assert proc.poll() is None and time.monotonic() < deadline, "the demo's nodes did not start in 120 s"
-            time.sleep(0.2)
         # one SIGINT every 10 ms until the first node is gone (the teardown has begun and got as far as stopping
         # nodes), then ten more: every step of the teardown up to there gets one
         deadline, extra = time.monotonic() + 60, 10
