@@ -389,7 +389,8 @@ class Lab:
         for sig, prev in self._prev_handlers.items():
             if signal.getsignal(sig) == self._on_signal:
                 signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
-        self._prev_handlers.clear()
+        # (kept: a handler put over ours, e.g. pbetc_ros.launch.signals_deferred, may put ours back after the
+        # close; a closed lab's handler then hands the signal on as if it were not there)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if os.getpid() != self._owner_pid:
@@ -398,10 +399,11 @@ class Lab:
             signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
             return
-        if self._state != "running":
+        if self._state == "closing":
             return  # a teardown is under way; it is bounded, let it finish
         prev = self._prev_handlers.get(signum, signal.SIG_DFL)
-        self.close()
+        if self._state == "running":
+            self.close()
         if callable(prev):
             prev(signum, frame)  # e.g. Python's SIGINT handler raises KeyboardInterrupt
         elif prev != signal.SIG_IGN:

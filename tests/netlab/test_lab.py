@@ -184,6 +184,21 @@ def test_two_labs_at_once_do_not_collide():
     assert [leftovers(i) for i in infos] == [[], []]
 
 
+def test_a_closed_labs_handler_put_back_by_another_hands_the_signal_on():
+    """A handler put over the lab's while it closes (a run's teardown deferring Ctrl-C) puts the lab's back
+    afterwards: that closed lab's handler must act as if it were not there, not swallow the signal."""
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        with Lab(HOSTS):
+            labs = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, lambda n, f: None)  # someone else's, over the lab's
+        signal.signal(signal.SIGINT, labs)  # ... who puts back what was there
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
 def test_bad_names_and_handlers_restored():
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     with pytest.raises(LabError, match="unique"):
