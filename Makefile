@@ -12,12 +12,10 @@ DOCS_STAMP := $(VENV)/.docs-installed
 
 .PHONY: run test test-fast docs table figures bench clean
 
-# --no-compile: byte-compiling every installed module takes a minute of CPU on a 2-core machine, most of it for
-# modules nothing imports; Python compiles what is imported on first use
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet --no-compile -e '.[test,ros,sweep]'
+	$(PY) -m pip install --quiet -e '.[test,ros,sweep]'
 	touch $(STAMP)
 
 run: $(STAMP)
