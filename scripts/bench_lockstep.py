@@ -6,8 +6,9 @@ runs uncapped in lockstep (``loop.pacing: lockstep``, real-time factor 0) with t
 and recorder, then with monitor, recorder and the viz node (no client), all in one run of this script. Each
 row: the reached real-time factor (simulated seconds over the plant's wall seconds), the seconds the plant
 waited per participant, and the mismatches with ``pbetc simulate`` (event times and inputs; goal 0); then each
-node's CPU per sample and the factor that CPU allows on this machine's cores (an upper bound: every node busy
-all the time, nothing else running, no round trip).
+node's CPU per sample and the factor that much CPU allows on this machine's cores (every node busy all the
+time, nothing else running, no round trip; an estimate at the measured rate, as a node's timers and statuses
+run by wall time: see ``cpu_bound``).
 Goals on the 2-core reference machine: at least 5 for P-CETC at 1 ms and at least 50 for P-PETC at 10 ms with
 monitor and recorder.
 
