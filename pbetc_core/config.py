@@ -58,12 +58,14 @@ OUTPUT_DEFAULTS: dict[str, Any] = {
     "trigger.feedback": "state",
     "observer.rate": 0.2, "observer.split": 3.2, "observer.measurement_period": 0.0, "observer.u0": "0",
     "observer.sensing": "anti-collocated", "observer.B": None, "observer.eta": None, "observer.h": None,
+    "observer.corner": "auto",
 }
 """Output-feedback keys and their defaults: the observer's design rate nu >= 0, the Young split s > 3 of the
 output-injection term in (ghm) (4: equal; smaller s: a larger tau, a larger beta3; 3.2 keeps tau >= 10 ms,
 the paper's h, on the paper's example, docs/observer.md), the measurement period
 (0: plant.dt), the initial estimate, the sensor placement, and B, eta, h of the output-feedback trigger
-(None: designed, as trigger.B and trigger.eta; h: the largest multiple of the measurement period <= tau)."""
+(None: designed, as trigger.B and trigger.eta; h: the largest multiple of the measurement period <= tau),
+and the observer kernel's zero corner (auto, P00, P11: pbetc_core.observer_kernels.CORNERS)."""
 
 _TYPES: dict[str, type | tuple[type, ...]] = {
     "plant.eps": float, "plant.lambda": (float, str, list), "plant.q": float, "plant.theta1": int,
@@ -73,7 +75,7 @@ _TYPES: dict[str, type | tuple[type, ...]] = {
     "trigger.m0": float, "trigger.h": float, "trigger.robust": bool,
     "trigger.feedback": str, "observer.rate": float, "observer.split": float, "observer.measurement_period": float,
     "observer.u0": (float, str, list), "observer.sensing": str, "observer.B": (float, type(None)),
-    "observer.eta": (float, type(None)), "observer.h": (float, type(None)),
+    "observer.eta": (float, type(None)), "observer.h": (float, type(None)), "observer.corner": str,
 }
 _SECTIONS = ("plant", "trigger", "observer")
 DESIGNABLE = ("trigger.B", "trigger.eta", "trigger.kappa")

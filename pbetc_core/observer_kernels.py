@@ -38,7 +38,7 @@ from .model import Plant
 from .validation import ParameterError, require
 
 __all__ = ["ObserverGains", "observer_gains", "closed_form_observer_gains", "numerical_observer_gains",
-           "default_corner", "target_decay_rate", "OBSERVER_KERNEL_METHODS"]
+           "default_corner", "corner_p11", "CORNERS", "target_decay_rate", "OBSERVER_KERNEL_METHODS"]
 
 OBSERVER_KERNEL_METHODS = ("auto", "closed-form", "numerical")
 
@@ -73,6 +73,22 @@ def default_corner(plant: Plant, rate: float) -> float:
     if plant.theta1:
         return float(plant.grid.integrate(plant.lam) + rate) / (2 * plant.eps)
     return 0.0
+
+
+CORNERS = ("auto", "P00", "P11")
+"""``observer.corner``: which corner of the kernel is zero. P00: P(0,0) = 0, no Neumann boundary injection;
+P11: P(1,1) = 0, the target keeps q at x = 1 (a faster observer, with the boundary gain p10 in the Neumann
+case); auto: P00 for Neumann, P11 for Dirichlet (:func:`default_corner`)."""
+
+
+def corner_p11(plant: Plant, rate: float, corner: str = "auto") -> float:
+    """P(1,1) for ``corner`` (one of :data:`CORNERS`): the diagonal condition P(1,1) - P(0,0) =
+    (int lambda + nu)/(2 eps) fixes the other corner."""
+    if corner not in CORNERS:
+        raise ParameterError(f"observer.corner must be one of {', '.join(CORNERS)}, got {corner!r}")
+    if corner == "auto":
+        return default_corner(plant, rate)
+    return float(plant.grid.integrate(plant.lam) + rate) / (2 * plant.eps) if corner == "P00" else 0.0
 
 
 def target_decay_rate(theta1: int, eps: float, robin: float, rate: float) -> float:

@@ -17,8 +17,13 @@ __all__ = ["add_output_arguments", "output_overrides", "cmd_design_output", "cmd
            "cmd_table_output"]
 
 
+OBSERVER_CORNERS = ("auto", "P00", "P11")
+"""pbetc_core.observer_kernels.CORNERS, spelled out so that ``pbetc --help`` does not import the kernels."""
+
+
 def add_output_arguments(p: argparse.ArgumentParser) -> None:
-    """--feedback, --measurement-period, --observer-rate (override trigger.feedback, observer.*)."""
+    """--feedback, --measurement-period, --observer-rate, --observer-corner (override trigger.feedback,
+    observer.*)."""
     p.add_argument("--feedback", choices=("state", "output"),
                    help="state: the trigger sees the profile (the paper, default); output: a boundary sensor and "
                         "an observer (overrides trigger.feedback, docs/observer.md)")
@@ -27,6 +32,10 @@ def add_output_arguments(p: argparse.ArgumentParser) -> None:
                         "observer.measurement_period; default dt)")
     p.add_argument("--observer-rate", type=float, metavar="NU",
                    help="output feedback: the observer's design rate nu >= 0 (overrides observer.rate)")
+    p.add_argument("--observer-corner", choices=OBSERVER_CORNERS,
+                   help="output feedback: the observer kernel's zero corner (overrides observer.corner): P00 "
+                        "no boundary injection, closed loop proven; P11 a faster observer, closed loop measured, "
+                        "not proven; auto: P00 Neumann, P11 Dirichlet (docs/observer.md)")
 
 
 def output_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -38,6 +47,8 @@ def output_overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["observer.rate"] = args.observer_rate
     if getattr(args, "measurement_period", None) is not None:
         out["observer.measurement_period"] = args.measurement_period
+    if getattr(args, "observer_corner", None):
+        out["observer.corner"] = args.observer_corner
     return out
 
 
@@ -170,10 +181,11 @@ def cmd_table_output(args: argparse.Namespace, cfg: Config) -> int:
     period = measurement_period_of(cfg)
     if args.json:
         write_json(args.json, {"horizon_s": args.horizon, "config": cfg.source, "feedback": "output",
-                               "observer_rate": cfg["observer.rate"], "measurement_period": period,
+                               "observer_rate": cfg["observer.rate"], "observer_corner": cfg["observer.corner"],
+                               "measurement_period": period,
                                "avg_dwell_definition": "mean of inter-event intervals", "rows": rows})
     print(f"Table 1 with output feedback: {args.horizon:g} s ({cfg.source}, observer rate {cfg['observer.rate']:g}, "
-          f"measurement period {period:g} s, engine {engine})")
+          f"corner {cfg['observer.corner']}, measurement period {period:g} s, engine {engine})")
     print(format_output_table(rows))
     bad = [r for r in rows if r["output"]["invariant_violations"] or r["state"]["invariant_violations"]]
     return 1 if bad else 0

@@ -19,8 +19,11 @@ pi = B y~ (<phi, w^> - theta1 eps p10 w^(0)) + beta3 y~^2, which the controller 
 is raised by exactly that: barrier(t) = e^{-b* t} V^0 + chi(t), chi' = -b* chi + pi, chi(0) = 0
 (:mod:`pbetc_core.output_feedback`), so W^ = barrier - V^ obeys W^' >= -(b* + c) W^ as in (aqur).
 
-The design here uses P(0,0) = 0 in the Neumann case (:func:`pbetc_core.observer_kernels.default_corner`):
-p10 = 0, no boundary injection, and the paper's (auri) applies to w^ as it stands.
+The default design uses P(0,0) = 0 in the Neumann case (:func:`pbetc_core.observer_kernels.default_corner`):
+p10 = 0, no boundary injection, and the paper's (auri) applies to w^ as it stands. ``corner = "P11"`` sets
+P(1,1) = 0 instead (a faster observer, decay nu + eps s^2 with s tan s = q); the barrier inequality still
+holds (pi has the boundary term exactly), but the trace w^(0) in pi is not bounded by V^, so the closed
+loop's convergence is then measured, not proven (``guarantees``).
 """
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ import numpy as np
 from .design import Condition, TriggerDesign, design_triggers
 from .kernels import Kernels
 from .model import Plant
-from .observer_kernels import ObserverGains, observer_gains
+from .observer_kernels import ObserverGains, corner_p11, observer_gains
 from .strategy import Family, Strategy
 from .validation import ParameterError, require
 
@@ -91,8 +94,9 @@ class OutputFeedbackDesign:
         return out
 
 
-def _guarantees(strategy: Strategy) -> dict[str, str]:
-    """What is proven and what is only measured, for this strategy (docs/observer.md has the arguments)."""
+def _guarantees(strategy: Strategy, boundary_injection: bool = False) -> dict[str, str]:
+    """What is proven and what is only measured, for this strategy and observer (docs/observer.md has the
+    arguments); ``boundary_injection``: the Neumann gain p10 is not 0 (``observer.corner`` P11)."""
     proven = "proven (for the estimated system, whatever the output error): "
     out = {
         "observer": "proven: ||u - u^|| decays at the target error system's slowest rate with a continuous "
@@ -102,6 +106,11 @@ def _guarantees(strategy: Strategy) -> dict[str, str]:
                        "so u^ and u converge exponentially; with a sampled measurement: measured, not guaranteed",
         "true_V": "measured, not guaranteed: the true state's V = B/2 ||w||^2 + m against the same barrier",
     }
+    if boundary_injection:
+        out["closed_loop"] = ("measured, not guaranteed: with the boundary injection p10 = P(0,0) != 0 "
+                              "(observer.corner P11) pi contains B y~ eps p10 w^(0), and the trace w^(0) is not "
+                              "bounded by V^, so chi need not decay with the output error; the barrier inequality "
+                              "and the observer's decay still hold")
     if strategy.family is Family.STC:
         out["trigger"] = ("measured, not guaranteed: the self-trigger's bound (bbv111d) on d^2 over the coming "
                           "interval needs the future output error, which the controller does not know; it uses "
@@ -146,6 +155,7 @@ def design_output_feedback(
     sensing: str = "anti-collocated",
     kernels: Kernels | None = None,
     gains: ObserverGains | None = None,
+    corner: str = "auto",
 ) -> OutputFeedbackDesign:
     """The output-feedback design: :func:`design_triggers` with the factor ``split`` = s > 3 (see the module),
     the observer's gains for design rate ``rate`` = nu, and the condition that the target error system is
@@ -154,7 +164,8 @@ def design_output_feedback(
     ``h`` None: the PETC check period is designed, the largest multiple of ``measurement_period`` that
     is <= tau (hjgfs) (a check needs a measurement). Collocated sensing (y = u(1)) is refused: its
     observer kernel lives on the upper triangle x <= y <= 1 (a second solver) and its injection enters
-    w^ at x = 1, next to d, so (auri) no longer applies to w^ as it stands.
+    w^ at x = 1, next to d, so (auri) no longer applies to w^ as it stands. ``corner``: which kernel corner
+    is zero (:data:`pbetc_core.observer_kernels.CORNERS`; ignored when ``gains`` is given).
     """
     if sensing not in SENSING:
         raise ParameterError(f"observer.sensing must be one of {', '.join(SENSING)}, got {sensing!r}")
@@ -184,7 +195,7 @@ def design_output_feedback(
         trig = dataclasses.replace(trig, chosen={**trig.chosen, "h": trig.h})
     else:
         trig = design_triggers(plant, h=h, **args)
-    g = gains if gains is not None else observer_gains(plant, rate)
+    g = gains if gains is not None else observer_gains(plant, rate, p11=corner_p11(plant, rate, corner))
     K, grid, eps = trig.kernels, plant.grid, plant.eps
     theta1 = plant.theta1
     vartheta = float(grid.integrate(K.k * g.p1)) - theta1 * eps * float(K.k[0]) * g.p10
@@ -198,4 +209,4 @@ def design_output_feedback(
         bool(g.decay_rate > 0), float(g.decay_rate), 0.0 if g.decay_rate > 0 else math.inf)
     trig = dataclasses.replace(trig, conditions=conditions)
     return OutputFeedbackDesign(trig, g, vartheta, alpha3, beta3, phi, _self_trigger_bound(plant, trig.k_norm, g.p1),
-                                _guarantees(trig.strategy))
+                                _guarantees(trig.strategy, bool(theta1 and g.p10 != 0.0)))

@@ -69,14 +69,14 @@ def output_design(cfg: Config, plant: Plant | None = None, measurement_period: f
     """The output-feedback design for this config's strategy and c (not yet checked).
 
     Shared with state feedback: trigger.gamma, sigma, kappa, m0, c; its own: observer.B, observer.eta,
-    observer.h (None: designed), observer.rate, observer.split, observer.sensing.
+    observer.h (None: designed), observer.rate, observer.split, observer.sensing, observer.corner.
     """
     v = cfg
     return design_output_feedback(
         plant or cfg.plant(), rate=v["observer.rate"], split=v["observer.split"], gamma=v["trigger.gamma"],
         sigma=v["trigger.sigma"], kappa=v["trigger.kappa"], B=v["observer.B"], eta=v["observer.eta"],
         m0=v["trigger.m0"], h=v["observer.h"], measurement_period=measurement_period_of(cfg, measurement_period),
-        strategy=cfg.strategy, c=cfg.effective_c, sensing=v["observer.sensing"])
+        strategy=cfg.strategy, c=cfg.effective_c, sensing=v["observer.sensing"], corner=v["observer.corner"])
 
 
 def output_scenario(cfg: Config, *, measurement_period: float | None = None, allow_violations: bool = False,

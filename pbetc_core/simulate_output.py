@@ -67,6 +67,7 @@ class OutputSimulationResult:
     observer_rate: float = math.nan
     target_decay_rate: float = math.nan
     wall_s: float = 0.0
+    observer_corners: tuple[float, float] = (math.nan, math.nan)  # P(0,0) = p10 and P(1,1) of the kernel
 
     @property
     def updates(self) -> int:
@@ -117,6 +118,7 @@ class OutputSimulationResult:
             "updates": self.updates, "avg_dwell_s": self.avg_dwell_s, "min_dwell_s": self.min_dwell_s,
             "norm_u_final": float(tr["norm_u"][-1]), "norm_u_hat_final": float(tr["norm_u_hat"][-1]),
             "m_min": float(tr["m"].min()), "observer_rate": self.observer_rate,
+            "observer_P00": self.observer_corners[0], "observer_P11": self.observer_corners[1],
             "observer_error": self.error_decay(), "barrier_respected": self.barrier_respected,
             "true_V_vs_barrier": self.true_v_check(),
             "invariant_violations": self.invariant_violations,
@@ -238,7 +240,7 @@ def simulate_output(
     return OutputSimulationResult(trig.strategy.name, trig.c, trig.robust, float(horizon), sc.dt, period, ran, engine,
                                   np.array([e[0] for e in trig.events]), np.array([e[1] for e in trig.events]),
                                   traces, rec.violations, rec.counts, g.rate, g.decay_rate,
-                                  time.perf_counter() - t_wall)
+                                  time.perf_counter() - t_wall, (float(g.P[0, 0]), g.p11))
 
 
 def _first_result(ctrl: OutputFeedbackController) -> BlockResult:

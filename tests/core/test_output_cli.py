@@ -1,6 +1,7 @@
 """``pbetc design|simulate|table --feedback output``: exit codes, printed statements and the JSON contracts."""
 import json
 
+import pytest
 import yaml
 
 from pbetc_core.cli import main
@@ -16,6 +17,17 @@ def test_design_prints_the_output_conditions_and_what_is_only_measured(tmp_path,
     assert d["conditions"]["observer_stable"]["ok"] is True and d["conditions"]["Bs"]["ok"] is True
     assert "measured, not guaranteed" in d["guarantees"]["trigger"]  # STC
     assert d["chosen"]["B"] == d["B"] and d["B"] > d["B_min"]
+
+
+def test_design_with_the_p11_corner_prints_its_boundary_gain_and_an_unproven_closed_loop(capsys):
+    assert main(["design", "--feedback", "output", "--observer-corner", "P11", "--observer-rate", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "p10 = P(0,0)   -11.25" in text and "P(1,1)         0" in text
+    assert "closed_loop  measured, not guaranteed: with the boundary injection" in text
+    with pytest.raises(SystemExit) as exc:
+        main(["design", "--feedback", "output", "--observer-corner", "P99"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'P99'" in capsys.readouterr().err
 
 
 def test_design_refuses_petc_when_the_measurement_period_exceeds_tau(capsys):

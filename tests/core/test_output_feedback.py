@@ -95,6 +95,30 @@ def test_bad_output_feedback_parameters_are_refused_by_name():
         output_scenario(output_config(rate=-0.1))
     with pytest.raises(ParameterError, match="observer_stable"):  # the Neumann target's Robin coefficient < 0
         output_scenario(output_config(rate=1.0))
+    with pytest.raises(ParameterError, match="observer.corner must be one of auto, P00, P11"):
+        output_scenario(output_config(corner="P01"))
+
+
+def test_the_p11_corner_is_a_faster_observer_whose_closed_loop_is_only_measured():
+    """observer.corner P11 on the paper's (Neumann) plant: P(1,1) = 0, the boundary gain p10 = P(0,0) =
+    -(int lambda + nu)/(2 eps), the target keeps q and decays at nu + eps s^2 (s tan s = q) even where
+    P00 is refused; the design says that its closed loop is measured, not proven. Default and P00 are one."""
+    default = output_scenario(output_config()).design
+    assert output_scenario(output_config(corner="P00")).design.gains is default.gains
+    assert default.gains.p10 == pytest.approx(0.0, abs=1e-12) and default.guarantees["closed_loop"].startswith("proven")
+    fast = output_scenario(output_config(rate=1.0, corner="P11")).design
+    plant = fast.plant
+    assert fast.gains.p11 == 0.0
+    assert fast.gains.p10 == pytest.approx(-(plant.grid.integrate(plant.lam) + 1.0) / (2 * plant.eps), rel=1e-12)
+    s = 0.0  # s tan s = q by bisection, independent of target_decay_rate's bracket
+    lo, hi = 0.0, math.pi / 2 - 1e-12
+    for _ in range(200):
+        s = (lo + hi) / 2
+        lo, hi = (s, hi) if s * math.tan(s) < plant.q else (lo, s)
+    assert fast.gains.decay_rate == pytest.approx(1.0 + plant.eps * s * s, rel=1e-9)
+    assert fast.guarantees["closed_loop"].startswith("measured, not guaranteed") and "w^(0)" in \
+        fast.guarantees["closed_loop"]
+    assert fast.guarantees["barrier"].startswith("proven") and fast.guarantees["trigger"].startswith("proven")
 
 
 def test_m_and_chi_of_the_estimate_trigger_match_solve_ivp_on_smooth_samples():
@@ -235,6 +259,19 @@ def test_every_strategy_converges_with_output_feedback(strategy):
     assert summary["m_min"] > 0 and res.min_dwell_s >= res.measurement_period
     if "stc" not in strategy:  # proven for CETC and PETC (docs/observer.md); STC is measured
         assert not res.invariant_violation_counts
+
+
+def test_with_the_p11_corner_the_loop_converges_the_error_decays_at_its_rate_and_the_barrier_holds():
+    res = simulate_output(output_scenario(output_config("p-cetc", rate=2.0, corner="P11")), horizon=8.0,
+                          engine="modal")
+    summary = res.summary()
+    tr = res.traces
+    print(f"P11, nu = 2: {res.updates} updates, ||u(8)|| {tr['norm_u'][-1]:.4g}, ||u - u^|| decays at "
+          f"{summary['observer_error']['decay_rate_fit']:.4f} (target {res.target_decay_rate:.4f})")
+    assert summary["observer_P11"] == 0.0 and summary["observer_P00"] < 0
+    assert summary["observer_error"]["decay_rate_fit"] == pytest.approx(res.target_decay_rate, rel=0.05)
+    assert not res.invariant_violation_counts and summary["m_min"] > 0
+    assert tr["norm_u"][-1] < 0.5 * tr["norm_u"][0]
 
 
 def test_without_the_injection_terms_the_estimate_leaves_its_barrier(monkeypatch):
