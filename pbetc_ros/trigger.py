@@ -213,8 +213,9 @@ class TriggerNode(PbetcNode):
     # -- inputs ---------------------------------------------------------------------------
     def publish_input(self, d: Decision, resend: bool = False) -> None:
         j = self.j_offset + d.j
-        self.input_pub.publish(self.signed(ms.BOUNDARY_INPUT, ms.encode_boundary_input(d.t, d.U, j, self.epoch)))
-        now = time.time()
+        msg = self.signed(ms.BOUNDARY_INPUT, ms.encode_boundary_input(d.t, d.U, j, self.epoch))
+        now = time.time()  # before publish(): the message cannot have left earlier (a delay measured from here
+        self.input_pub.publish(msg)  # is never shorter than the link's, however long publish() or a preemption takes)
         self.last_send_wall = now
         if resend:
             self.resends += 1

@@ -141,9 +141,10 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     the plant's acknowledgement minus t_j; the plant holds its clock at t = 0 until U_0 arrives, so U_0
     acts from t = 0 by design). Lateness is the machine's load (the trigger's reaction, the userspace
     switch on shared cores), earliness would be a bug: the typical delay is a latency and is measured in
-    ``scripts/bench_network.py`` (its delay cells), not asserted here. The sensor period is 5 ms: the
+    ``scripts/bench_network.py`` (its delay cells), not asserted here. The sensor period is 10 ms: the
     plant applies an input at its latest sample, and the trigger keeps up with the stream beside another
-    job; a failure message splits each delay into trigger, network and plant.
+    job (at 5 ms it fell 0.8-1.7 s behind beside the suite's other worker, and the run had too few updates);
+    a failure message splits each delay into trigger, network and plant.
 
     The trigger's m and W, as its status reports them (every 0.1 s, at samples no acknowledgement can
     change any more), equal the monitor's accounting of the bag (pbetc_core.accounting, each input acting
@@ -155,7 +156,7 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     application times, if the trigger integrates m as if U_j acted from t_j (or from its own receipt of
     the acknowledgement), if the trigger lags the stream, or if the lab's delay is off.
     """
-    horizon, sp = 4.0, 0.005  # 200 samples a second: a trigger that keeps up beside another job
+    horizon, sp = 4.0, 0.01  # 100 samples a second: a trigger that keeps up beside another job
     net = NetworkSpec.parse(["controller>plant:delay=50ms"], seed=2)
     run = lab_run(tmp_path, domain_id, no_leftovers, net, horizon, "r-cetc", sensor_period=sp, record=True,
                   **{"loop.telemetry_period": 0.1, "telemetry.rate": 0.0})
@@ -165,13 +166,14 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     assert len(records) >= 5 and all(r["delay_s"] is not None for r in records), mon["actuation"]
     delays = np.array([r["delay_s"] for r in records])
     parts = delay_parts(run)
+    print("where the delays went:", parts)
     # the acknowledgement measures the link: no input crossed it (trigger's send -> plant's receipt, one
-    # wall clock) in less than the 50 ms it holds them, less 5 ms for the trigger stamping its send after
-    # publish() returned (49.2 ms seen under a CPU hog); the same updates (one decided in the last 50 ms lands
-    # after the plant's clock stopped at the horizon)
+    # wall clock) in less than the 50 ms it holds them (the trigger stamps its send before publish(), so a
+    # preempted or slow publish only lengthens it; 1 ms for the switch's timer); the same updates (one
+    # decided in the last 50 ms lands after the plant's clock stopped at the horizon)
     kept = [p for p in parts if p.get("network") is not None and p["t_j"] < horizon - 0.1]
     network = np.array([p["network"] for p in kept]) / 1e3
-    assert len(network) >= len(delays) - 1 and np.all(network >= 0.045), \
+    assert len(network) >= len(delays) - 1 and np.all(network >= 0.049), \
         f"sent -> received {np.round(network * 1e3, 2).tolist()} ms; where the delays went: {parts}"
     # the whole delay adds the trigger's reaction (up to 300 ms beside a second job): never shorter than the
     # link's 50 ms, less the 1 ms of stamping
