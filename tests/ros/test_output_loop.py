@@ -17,6 +17,7 @@ from rclpy.signals import SignalHandlerOptions
 
 import msg_schemas as ms
 from pbetc_core import load_config
+from pbetc_core.config import OUTPUT_DEFAULTS
 from pbetc_core.output_scenario import output_scenario
 from pbetc_core.simulate_output import simulate_output
 from pbetc_ros import PAPER_EXAMPLE_YAML
@@ -49,14 +50,21 @@ def graph_view(domain_id, out):
     return look
 
 
-@pytest.mark.parametrize("strategy, fewer", [("p-cetc", 100), ("p-petc", 10)])
-def test_output_feedback_loop_over_dds_equals_simulate_output(tmp_path, domain_id, strategy, fewer):
+FASTER = {"observer.corner": "P11", "observer.rate": 2.0}
+"""The faster observer (docs/observer.md): its own gains, which the trigger and the monitor each take from the
+parameters."""
+
+
+@pytest.mark.parametrize("strategy, fewer, observer", [("p-cetc", 100, {}), ("p-petc", 10, {}),
+                                                       ("p-cetc", 100, FASTER)], ids=["p-cetc", "p-petc", "p-cetc-P11"])
+def test_output_feedback_loop_over_dds_equals_simulate_output(tmp_path, domain_id, strategy, fewer, observer):
     """``fewer``: how many times fewer bytes the controller's side carries than the profile (1 ms for CETC, the
-    check period h = 10 ms for PETC)."""
+    check period h = 10 ms for PETC); ``observer``: observer.* parameters beside the defaults."""
     horizon = 4.0  # at most 2x real time (lockstep's cap): the monitor sees several of the trigger's statuses
     seen: dict = {}
     run = run_graph(tmp_path, str(PAPER_EXAMPLE_YAML),
-                    LoopOptions(strategy, horizon, 2.0, c=1.0, pacing="lockstep", domain_id=domain_id, extra=OUTPUT,
+                    LoopOptions(strategy, horizon, 2.0, c=1.0, pacing="lockstep", domain_id=domain_id,
+                                extra={**OUTPUT, **observer},
                                 record=True, authenticate=False),  # bytes of output feedback alone: the tags
                     LoopHooks(after_start=graph_view(domain_id, seen)))  # add 96 per message (docs/security.md)
     plant, trig, mon = run["plant"], run["trigger"], run["monitor"]
@@ -74,11 +82,16 @@ def test_output_feedback_loop_over_dds_equals_simulate_output(tmp_path, domain_i
     assert trig["lost_samples"] == 0 and trig["rejected"] == 0 and trig["unknown_inputs"] == 0
 
     # event for event the offline loop
-    cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": 1.0}, **OUTPUT)
+    cfg = load_config(PAPER_EXAMPLE_YAML).override(**{"trigger.strategy": strategy, "trigger.c": 1.0}, **OUTPUT,
+                                                   **observer)
     ref = simulate_output(output_scenario(cfg), horizon=horizon, engine="plain")
     assert trig["updates"] == ref.updates >= 2
     np.testing.assert_array_equal(trig["event_times"], ref.event_times)
     np.testing.assert_array_equal(trig["inputs"], ref.inputs)
+    if observer:  # the parameters reached the trigger: the default observer's loop is another one
+        default = simulate_output(output_scenario(cfg.override(**{k: OUTPUT_DEFAULTS[k] for k in observer})),
+                                  horizon=horizon, engine="plain")
+        assert not np.array_equal(default.inputs[:2], ref.inputs[:2]), (default.inputs, ref.inputs)
 
     # the monitor's estimate, from its own copies of the streams, equals the trigger's
     assert mon["feedback"] == "output" and mon["readings"] == readings and mon["processed"] == readings
