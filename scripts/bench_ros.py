@@ -29,9 +29,11 @@ from pbetc_ros.report.summary import summarize  # noqa: E402
 from tests.ros.foxglove_client import FoxgloveClient  # noqa: E402  (a Foxglove ws-protocol client)
 
 LADDERS = {
-    "cetc": dict(strategy="p-cetc", period=0.001, horizon=20.0, rtfs=(1, 2, 3, 4, 6, 8)),
-    "petc": dict(strategy="p-petc", period=0.01, horizon=200.0, rtfs=(10, 20, 30, 40, 60, 80)),
+    "cetc": dict(strategy="p-cetc", period=0.001, horizon=20.0, rtfs=(0.25, 0.5, 1, 2, 3, 4, 6, 8)),
+    "petc": dict(strategy="p-petc", period=0.01, horizon=200.0, rtfs=(2, 5, 10, 20, 30, 40, 60, 80)),
 }
+"""Each ladder starts below real time, so that a machine that loses samples at factor 1 still has a lossless
+factor for the viz row to compare at (the goals are factors, so they are unchanged)."""
 
 
 def measure(name: str, spec: dict, out: Path) -> list[dict]:
@@ -147,7 +149,19 @@ def main() -> int:
                   flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    goals = [viz_goal(name, r["viz"]) for name, r in results.items() if "viz" in r]
+    if goals:
+        print("goal viz (no sample lost with the viz node and a client where none is lost without): "
+              + "; ".join(goals))
     return 0
+
+
+def viz_goal(name: str, v: dict) -> str:
+    """met / MISSED at the factor where the loop lost nothing without the viz node; not shown if it lost some."""
+    head = f"{name} at rtf {v['real_time_factor']:g}: lost {v['lost_without']} without, {v['lost_with']} with"
+    if v["lost_without"]:
+        return head + ": not shown (the loop loses samples without the viz node)"
+    return head + (": met" if v["lost_with"] == 0 else ": MISSED")
 
 
 if __name__ == "__main__":
