@@ -70,9 +70,7 @@ class ObserverGains:
 def default_corner(plant: Plant, rate: float) -> float:
     """P(1,1) of the design: Neumann P(0,0) = 0 (no boundary injection, so the estimated target system
     keeps the boundary conditions of (tup)-(tup3)); Dirichlet P(1,1) = 0 (the target keeps q at x = 1)."""
-    if plant.theta1:
-        return float(plant.grid.integrate(plant.lam) + rate) / (2 * plant.eps)
-    return 0.0
+    return corner_p11(plant, rate, "auto")
 
 
 CORNERS = ("auto", "P00", "P11")
@@ -87,7 +85,7 @@ def corner_p11(plant: Plant, rate: float, corner: str = "auto") -> float:
     if corner not in CORNERS:
         raise ParameterError(f"observer.corner must be one of {', '.join(CORNERS)}, got {corner!r}")
     if corner == "auto":
-        return default_corner(plant, rate)
+        corner = "P00" if plant.theta1 else "P11"
     return float(plant.grid.integrate(plant.lam) + rate) / (2 * plant.eps) if corner == "P00" else 0.0
 
 

@@ -27,6 +27,9 @@ def test_design_with_the_p11_corner_prints_its_boundary_gain_and_an_unproven_clo
     with pytest.raises(SystemExit) as exc:
         main(["design", "--feedback", "output", "--observer-corner", "P99"])
     assert exc.value.code == 2
+    from pbetc_core.observer_kernels import CORNERS
+    from pbetc_core.output_cli import OBSERVER_CORNERS
+    assert OBSERVER_CORNERS == CORNERS  # the CLI spells them out so that --help does not import the kernels
     assert "invalid choice: 'P99'" in capsys.readouterr().err
 
 
