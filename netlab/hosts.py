@@ -7,6 +7,9 @@ including loopback, a transmit queue of ``TXQUEUELEN`` packets (so a few ms in w
 is not scheduled become delay, not loss the spec did not ask for), and no route but the lab
 subnet's (so nothing can leave the lab: no default route, no multicast route), and no IPv6
 link-local address (no IPv6 chatter). The switch (``netlab.switch``) joins the TUN devices.
+Each host also has its own mount namespace with a private tmpfs on ``/dev/shm`` (held by one ``sleep``
+process in the host): what programs in a host put there (Fast DDS's shared-memory segments) is seen
+only by that host's programs and freed by the kernel when the last of them exits, whatever the exit.
 
     from netlab import Lab, NetworkSpec
 
@@ -74,8 +77,9 @@ def unavailable_reason(probe: bool = True) -> str | None:
         return "the network lab needs network namespaces; this kernel has none (/proc/self/ns/net missing)"
     if not os.path.exists("/dev/net/tun"):
         return "the network lab needs TUN devices; /dev/net/tun is missing"
-    if shutil.which("nsenter") is None:
-        return "the network lab needs nsenter (util-linux) to start processes in hosts; not on PATH"
+    for tool in ("nsenter", "unshare", "mount"):
+        if shutil.which(tool) is None:
+            return f"the network lab needs {tool} (util-linux) to set up and enter hosts; not on PATH"
     if probe:
         name = reaper.namespace_name(f"{os.getpid()}-{secrets.token_hex(3)}", "probe")
         try:
@@ -94,12 +98,13 @@ class Lab:
     ``network``: the impairments (default: every link ideal); ``rtf``: initial real-time factor
     for simulation-time outages (``set_time_zero`` can change it); ``stats_path``: where to copy
     the final stats JSON at teardown; ``stop_timeout``: seconds processes in the hosts get
-    between SIGTERM and SIGKILL at teardown.
+    between SIGTERM and SIGKILL at teardown; ``log_verdicts``: the switch keeps, per link, when it judged each
+    UDP datagram and its fate (``verdicts()``), so a test can check impairments against the switch's own clock.
     """
 
     def __init__(self, hosts: Sequence[str], network: NetworkSpec | None = None, *, rtf: float = 1.0,
                  stats_path: str | Path | None = None, start_timeout: float = 10.0,
-                 stop_timeout: float = 3.0, handle_signals: bool = True) -> None:
+                 stop_timeout: float = 3.0, handle_signals: bool = True, log_verdicts: bool = False) -> None:
         if isinstance(hosts, str) or not list(hosts):
             raise LabError("a lab needs a list of at least one host name")
         hosts = list(hosts)
@@ -117,6 +122,7 @@ class Lab:
         self.stats_path = Path(stats_path) if stats_path is not None else None
         self.start_timeout, self.stop_timeout = start_timeout, stop_timeout
         self.handle_signals = handle_signals
+        self.log_verdicts = log_verdicts
         self._owner_pid = os.getpid()
         self.lab_id = f"{self._owner_pid}-{secrets.token_hex(3)}"
         self.dir = reaper.lab_dir(self.lab_id)
@@ -125,6 +131,7 @@ class Lab:
         self._switch: subprocess.Popen[bytes] | None = None
         self._control = SwitchControl(self.dir / "control.sock")
         self._children: list[subprocess.Popen[Any]] = []
+        self._shm_holders: dict[str, int] = {}  # host -> pid of the process holding its mount namespace
         self._prev_handlers: dict[int, Any] = {}
         self._state = "new"  # new -> running -> closing -> closed
         self.final_stats: dict[str, Any] | None = None
@@ -144,7 +151,7 @@ class Lab:
     def command(self, host: str, argv: Sequence[str]) -> list[str]:
         """``argv`` wrapped to run inside ``host``, for callers that start processes themselves
         (processes started so are also removed at teardown)."""
-        return netns.enter_argv(self.netns(host), list(argv))
+        return netns.enter_argv(self.netns(host), list(argv), self._shm_holders.get(self._check_host(host)))
 
     @property
     def switch_pid(self) -> int | None:
@@ -216,9 +223,32 @@ class Lab:
                     ["IFLA_INET6_ADDR_GEN_MODE", 1]]}]]})  # IN6_ADDR_GEN_MODE_NONE
                 ipr.addr("add", index=idx, address=self._addresses[host], prefixlen=SUBNET.prefixlen)
                 ipr.link("set", index=idx, state="up")
+            self._start_shm_holder(host)
+
+    def _start_shm_holder(self, host: str) -> None:
+        """The host's mount namespace: a process inside the host that mounts a private tmpfs on /dev/shm and
+        sleeps (removed with the host's other processes; the namespace and the tmpfs go with the last one)."""
+        script = "mount -t tmpfs -o mode=1777 netlab-shm /dev/shm && echo ready && exec sleep infinity"
+        argv = netns.enter_argv(self.netns(host), [shutil.which("unshare") or "unshare", "--mount",
+                                                  "--propagation", "slave", "--", "sh", "-c", script])
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                start_new_session=True, close_fds=True)
+        self._children.append(proc)
+        assert proc.stdout is not None and proc.stderr is not None
+        ready, _, _ = select.select([proc.stdout], [], [], self.start_timeout)
+        line = os.read(proc.stdout.fileno(), 64) if ready else b""
+        proc.stdout.close()
+        if line.strip() != b"ready":
+            if proc.poll() is None:
+                proc.kill()
+            err = proc.stderr.read().decode(errors="replace").strip() if proc.wait(timeout=5.0) is not None else ""
+            raise LabError(f"host {host!r}: no private /dev/shm (unshare --mount, mount -t tmpfs): "
+                           f"{err or 'no answer within %g s' % self.start_timeout}")
+        proc.stderr.close()
+        self._shm_holders[host] = proc.pid
 
     def _start_switch(self) -> None:
-        config = {"lab_id": self.lab_id, "owner_pid": os.getpid(), "rtf": self.rtf,
+        config = {"lab_id": self.lab_id, "owner_pid": os.getpid(), "rtf": self.rtf, "log_verdicts": self.log_verdicts,
                   "network": self.network.to_dict(),
                   "hosts": [{"name": h, "netns_path": netns.path(self.netns(h)), "ifname": IFNAME,
                              "address": self._addresses[h]} for h in self.hosts],
@@ -300,6 +330,14 @@ class Lab:
             code = self._switch.poll() if self._switch is not None else None
             state = f"exited with code {code}" if code is not None else "running"
             raise LabError(f"the switch ({state}) did not answer {cmd!r}: {e}{self._switch_log()}") from e
+
+    def verdicts(self) -> dict[str, list[tuple[float, str | None]]]:
+        """Per link, (seconds after t = 0, drop cause or None) of every UDP datagram the switch judged, in
+        arrival order (needs ``log_verdicts=True``)."""
+        self._require_running()
+        if not self.log_verdicts:
+            raise LabError("the switch keeps no verdicts: create the lab with log_verdicts=True")
+        return {name: [(t, cause) for t, cause in log] for name, log in self._request("verdicts")["verdicts"].items()}
 
     def drain(self, timeout: float = 5.0) -> dict[str, Any]:
         """Wait until the switch has nothing queued and nothing unread; returns the stats then."""

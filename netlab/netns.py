@@ -90,11 +90,13 @@ def holders(inodes: Collection[int]) -> list[int]:
     return sorted(found)
 
 
-def enter_argv(name: str, argv: Sequence[str]) -> list[str]:
+def enter_argv(name: str, argv: Sequence[str], mount_of: int | None = None) -> list[str]:
     """``argv`` wrapped to run inside namespace ``name`` (``nsenter`` enters and execs, no fork,
-    so the process id is the program's own)."""
+    so the process id is the program's own); with ``mount_of``, also in that process's mount namespace,
+    keeping the working directory."""
     nsenter = shutil.which("nsenter") or "nsenter"
-    return [nsenter, f"--net={path(name)}", "--", *argv]
+    mount = [f"--mount=/proc/{mount_of}/ns/mnt", "--wd=."] if mount_of is not None else []
+    return [nsenter, f"--net={path(name)}", *mount, "--", *argv]
 
 
 def start_time(pid: int) -> int | None:

@@ -30,7 +30,9 @@ Control: a unix stream socket, one JSON request line per connection, one JSON an
 ``{"cmd": "stats"}``, ``{"cmd": "time_zero", "wall": <time.time() of the loop's t = 0, or null
 for now>, "rtf": <real-time factor>}``, ``{"cmd": "drain", "timeout": s}`` (answered with the
 stats once nothing is queued or unread, ``"idle": false`` if the timeout came first),
-``{"cmd": "stop"}``. On stop, SIGTERM or death of the
+``{"cmd": "verdicts"}`` (per link, the time after t = 0 at which each UDP datagram was judged and its drop
+cause or null, in arrival order: kept only with ``"log_verdicts": true`` in the config, up to
+``VERDICT_LOG`` per link), ``{"cmd": "stop"}``. On stop, SIGTERM or death of the
 owner process, the switch writes the final stats to its stats file and exits; on owner death
 it also removes the lab's namespaces and processes (``netlab.reaper``).
 """
@@ -64,6 +66,7 @@ IFF_NO_PI = 0x1000
 MAX_IN_FLIGHT = 65536
 FRAGMENT_TTL = 5.0
 READ_BATCH = 64
+VERDICT_LOG = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -115,12 +118,13 @@ class _Fragments:
 
 
 class _Link:
-    __slots__ = ("name", "impairment", "counters", "out_fd", "rtps")
+    __slots__ = ("name", "impairment", "counters", "out_fd", "rtps", "verdicts")
 
-    def __init__(self, name: str, impairment: LinkImpairment, out_fd: int) -> None:
+    def __init__(self, name: str, impairment: LinkImpairment, out_fd: int, log_verdicts: bool = False) -> None:
         self.name, self.impairment, self.out_fd = name, impairment, out_fd
         self.counters = LinkCounters()
         self.rtps = ClassCounters()
+        self.verdicts: list[tuple[float, str | None]] | None = [] if log_verdicts else None
 
 
 class Switch:
@@ -128,7 +132,7 @@ class Switch:
     so it can be driven by ``run`` or inspected)."""
 
     def __init__(self, hosts: Sequence[HostPort], fds: Sequence[int], network: NetworkSpec,
-                 lab_id: str = "", rtf: float = 1.0) -> None:
+                 lab_id: str = "", rtf: float = 1.0, log_verdicts: bool = False) -> None:
         network.check_hosts(h.name for h in hosts)
         self.hosts, self.fds, self.lab_id = list(hosts), list(fds), lab_id
         self.started = time.monotonic()
@@ -143,7 +147,8 @@ class Switch:
                     row.append(None)
                     continue
                 spec = network.link(src.name, dst.name)
-                row.append(_Link(spec.name, LinkImpairment(spec, network.seed, self.time_zero, rtf), fds[j]))
+                row.append(_Link(spec.name, LinkImpairment(spec, network.seed, self.time_zero, rtf), fds[j],
+                                 log_verdicts))
             self.links.append(row)
         self.unroutable = [{k: 0 for k in UNROUTABLE} for _ in hosts]
         self._heap: list[tuple[float, int, int, bytes, float, _Link, bool, bool, bool]] = []
@@ -174,6 +179,11 @@ class Switch:
         return {"lab_id": self.lab_id, "uptime_s": time.monotonic() - self.started,
                 "cpu_s": t.user + t.system, "time_zero": self.time_zero_wall, "rtf": self.rtf,
                 "links": links, "hosts": {h.name: dict(u) for h, u in zip(self.hosts, self.unroutable, strict=True)}}
+
+    def verdicts(self) -> dict[str, list[tuple[float, str | None]]]:
+        """Per link with a verdict log: (seconds after t = 0, drop cause or None) of each UDP datagram judged."""
+        return {link.name: [(t - self.time_zero, cause) for t, cause in link.verdicts]
+                for row in self.links for link in row if link is not None and link.verdicts is not None}
 
     # -- forwarding ------------------------------------------------------------------------
     def on_packet(self, src: int, pkt: bytes, now: float) -> None:
@@ -218,6 +228,8 @@ class Switch:
         cause = verdict.cause
         if cause is None and c.in_flight >= MAX_IN_FLIGHT:
             cause = "queue"
+        if link.verdicts is not None and udp and first_of_datagram and len(link.verdicts) < VERDICT_LOG:
+            link.verdicts.append((now, cause))
         if cause is not None:
             c.dropped[cause].add(size, first_of_datagram, udp, bool(frag))
             return
@@ -303,13 +315,16 @@ def _answer(sw: Switch, conn: socket.socket) -> tuple[bool, float | None]:
         elif cmd == "time_zero":
             sw.set_time_zero(req.get("wall"), req.get("rtf"))
             _reply(conn, {"ok": True, "time_zero": sw.time_zero_wall, "rtf": sw.rtf})
+        elif cmd == "verdicts":
+            _reply(conn, {"ok": True, "verdicts": sw.verdicts()})
         elif cmd == "drain":
             return True, time.monotonic() + float(req.get("timeout", 5.0))
         elif cmd == "stop":
             _reply(conn, {"ok": True})
             return False, None
         else:
-            _reply(conn, {"ok": False, "error": f"unknown command {cmd!r} (known: stats, time_zero, drain, stop)"})
+            known = "stats, time_zero, verdicts, drain, stop"
+            _reply(conn, {"ok": False, "error": f"unknown command {cmd!r} (known: {known})"})
     except (OSError, ValueError) as e:
         _reply(conn, {"ok": False, "error": str(e)})
     return True, None
@@ -329,7 +344,8 @@ def run(config: dict[str, Any]) -> int:
     except ProcessLookupError:
         return 3
     fds = [attach_tun(h.netns_path, h.ifname) for h in hosts]
-    sw = Switch(hosts, fds, network, config.get("lab_id", ""), float(config.get("rtf", 1.0)))
+    sw = Switch(hosts, fds, network, config.get("lab_id", ""), float(config.get("rtf", 1.0)),
+                bool(config.get("log_verdicts", False)))
     ctl = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     ctl.bind(config["control"])
     ctl.listen(8)

@@ -22,7 +22,7 @@ shared-memory transport, whatever FASTDDS_BUILTIN_TRANSPORTS or an XML profile s
 measured: each participant's segment and port files in /dev/shm, none with the SUBNET range). Fast DDS
 uses it only between participants with the same host id, a hash of the interface addresses: the nodes
 of one lab host, never across an emulated link (the lab's outage and loss tests would fail otherwise).
-The run's teardown removes those files (:meth:`pbetc_ros.launch.Graph.remove_stale_shm`).
+Each lab host has its own /dev/shm (a private tmpfs, :class:`netlab.Lab`), freed with its last process.
 
 Watching the loop: the demo process lives in the root namespace and cannot join the lab's DDS, so
 a ``pbetc_ros.relay`` process runs on host ``monitor`` and prints every /diagnostics status as a JSON
@@ -33,7 +33,7 @@ the lab's time zero at once (simulation-time outages and burst timelines are lai
 
 Teardown: :class:`LabLoop` owns the :class:`netlab.Lab`, which removes namespaces, links, the
 switch and every process in the hosts on every exit path (end, exception, SIGINT/SIGTERM/SIGHUP of
-the demo, a node that fails to start). No /dev/shm files are created (UDPv4 only).
+the demo, a node that fails to start); nothing of the lab's DDS reaches the machine's /dev/shm.
 """
 from __future__ import annotations
 

@@ -221,7 +221,8 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
 
 def test_input_link_down_for_one_second_over_an_event_the_resend_delivers_it(tmp_path, domain_id, no_leftovers):
     """100% loss (an outage) on controller>plant for 1 s starting just before an R-CETC event (t = 1.85 s
-    in pbetc_core's ideal loop, sensor period 10 ms): that event's input is lost with every resend
+    in pbetc_core's ideal loop, sensor period 10 ms): an input first sent while the link is down (on the
+    switch's clock, whichever event a busy machine moved there) is lost with every resend
     while the link is down; once it is back the plant applies that same input, from a resend (or the
     DDS repair), before the trigger's next event, and the trigger reports resends.
 
@@ -241,12 +242,14 @@ def test_input_link_down_for_one_second_over_an_event_the_resend_delivers_it(tmp
     plant, trig = run["plant"], run["trigger"]
     up = down + length
     events = trig["event_times"]
-    # (real time: a busy machine delays applications, which moves the events; any event decided with the link
-    # down and 0.1 s left of the outage makes the case)
-    inside = [j for j, t in enumerate(events) if down <= t < up - 0.1]
-    assert inside, f"no event during the outage [{down}, {up}): {events[:12]}"
-    j = inside[0]
-    sent = next(s for s in trig["sends"] if s["j"] == j)
+    # (real time: a busy machine delays applications, which moves the events; any input first sent with the link
+    # down on the switch's clock and 0.1 s left of the outage makes the case)
+    final = run["network"]["final"]
+    sim = [(s["sent_wall"] - final["time_zero"]) * final["rtf"] for s in trig["sends"]]  # the switch's timing
+    inside = [s for s, t in zip(trig["sends"], sim, strict=True) if down <= t < up - 0.1]
+    assert inside, f"no input sent during the outage [{down}, {up}): events {events[:12]}, sent at {sim[:12]}"
+    sent = inside[0]
+    j = sent["j"]
     assert sent["resends"] > 0 and trig["resends"] >= sent["resends"], (trig["resends"], sent)
     arrivals = [r for r in plant["inputs"] if key(r) == (trig["epoch"], j)]
     assert arrivals and arrivals[0]["outcome"] == "applied", arrivals

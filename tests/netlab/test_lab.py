@@ -94,6 +94,24 @@ def test_hosts_have_mtu_1500_no_default_route_and_traffic_crosses_the_switch():
     assert leftovers(info) == []
 
 
+def test_each_host_has_its_own_dev_shm_and_it_goes_with_the_lab(tmp_path):
+    """A file a program puts in /dev/shm is seen by the other programs of its host only (not by another host,
+    nor by the machine), in the directory the program was started from; the lab's end takes it along."""
+    name = f"netlab-test-{os.getpid()}"
+    write = ["sh", "-c", f"pwd > where.txt && echo x > /dev/shm/{name}"]
+    look = ["sh", "-c", f"test -e /dev/shm/{name}"]
+    with Lab(HOSTS) as lab:
+        assert subprocess.run(lab.command("plant", write), cwd=tmp_path, timeout=30).returncode == 0
+        assert (tmp_path / "where.txt").read_text().strip() == str(tmp_path)
+        assert lab.popen("plant", look).wait(timeout=30) == 0, "not seen by another program of the host"
+        assert lab.popen("controller", look).wait(timeout=30) == 1, "seen by another host"
+        assert not Path("/dev/shm", name).exists(), "written to the machine's /dev/shm"
+        info = describe(lab)
+    assert leftovers(info) == []
+    with Lab(HOSTS) as lab:
+        assert lab.popen("plant", look).wait(timeout=30) == 1, "outlived its lab"
+
+
 def test_normal_end_and_exception_leave_nothing():
     with Lab(HOSTS) as lab:
         kids = [lab.popen(h, SLEEP) for h in HOSTS]

@@ -15,13 +15,15 @@ pytestmark = pytest.mark.usefixtures("lab_ok")
 HOSTS = ["plant", "controller", "monitor"]
 
 
-def flows(lab, specs):
+def flows(lab, specs, started=None):
     """Run flows ``(src, dst, port, count, rate, size, log)`` at once; returns per flow
-    ``(sender summary, Received, link stats)``."""
+    ``(sender summary, Received, link stats)``. ``started()`` is called once the senders run."""
     rxs = [Receiver(lab, dst, port).start() for src, dst, port, *_ in specs]
     try:
         txs = [Sender(lab, src, (lab.address(dst), port), count, rate, size, log).start()
                for src, dst, port, count, rate, size, log in specs]
+        if started is not None:
+            started()
         sent = [tx.wait() for tx in txs]
         stats = lab.drain()
         out = []
@@ -99,42 +101,71 @@ def test_fifo_option_keeps_order_jitter_reorders():
     assert free.inversions() > 100, f"only {free.inversions()} reordered with 5 ms jitter at 1 ms spacing"
 
 
+def when_every_link_carries(lab, links, timeout=30.0):
+    """Wait (bounded) until the switch has seen a datagram on each of ``links``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        offered = {name: lab.stats()["links"][name]["offered"]["udp"] for name in links}
+        if all(offered.values()):
+            return
+        assert time.monotonic() < deadline, f"no datagram reached the switch within {timeout:g} s: {offered}"
+        time.sleep(0.005)
+
+
+def same_fates(log, got, count):
+    """The switch judged every datagram of a flow (its log, in arrival order, is the flow's by sequence number)
+    and dropped exactly those the receiver missed; returns the judged times and the drop causes."""
+    assert len(log) == count, f"the switch judged {len(log)} of {count} datagrams"
+    t = [ti for ti, _ in log]
+    cause = [c for _, c in log]
+    assert sorted(i for i, c in enumerate(cause) if c is not None) == got.lost(count)
+    return t, cause
+
+
 def test_outage_drops_its_window_and_nothing_else_sim_and_wall_time():
-    # sim 6 s + 1 s at rtf 2 is wall [3.0 s, 3.5 s) after time zero; the wall one is [2.5 s, 3.0 s); 2.5 s
-    # leave the senders time to start on a busy machine (their datagrams before a window count as outside)
+    # sim 6 s + 1 s at rtf 2 is wall [3.0 s, 3.5 s) after time zero; the wall one is [2.5 s, 3.0 s). The flows
+    # last 6 s and time zero is set once both reach the switch; the windows are checked on the switch's clock,
+    # so a sender that starts late or stalls on a busy machine moves datagrams, not the verdicts
     net = NetworkSpec.parse(["plant>controller:outage=6s+1s", "controller>plant:outage=wall:2500ms+500ms"], seed=1)
-    with Lab(HOSTS, net) as lab:
-        t0_mono_ns = time.monotonic_ns()
-        lab.set_time_zero(at=time.time(), rtf=2.0)
-        results = flows(lab, [("plant", "controller", 9000, 4000, 1000, 200, True),
-                              ("controller", "plant", 9001, 4000, 1000, 200, True)])
-    guard = 0.020  # send-to-switch latency allowance at the window's edges
-    for (sent, got, link), (start, end) in zip(results, [(3.0, 3.5), (2.5, 3.0)], strict=True):
-        t = [(ns - t0_mono_ns) / 1e9 for ns in sent["send_ns"]]
-        lost = set(got.lost(4000))
-        inside = [i for i, ti in enumerate(t) if start + guard <= ti < end - guard]
-        outside = [i for i, ti in enumerate(t) if ti < start - guard or ti >= end + guard]
-        assert len(inside) > 300 and len(outside) > 1000
-        assert [i for i in inside if i not in lost] == [], "delivered during the outage"
-        assert [i for i in outside if i in lost] == [], "dropped outside the outage"
-        assert link["dropped"]["outage"]["udp"] == len(lost)
+    names = ["plant>controller", "controller>plant"]
+    with Lab(HOSTS, net, log_verdicts=True) as lab:
+        def zero():
+            when_every_link_carries(lab, names)
+            lab.set_time_zero(at=time.time(), rtf=2.0)
+
+        results = flows(lab, [("plant", "controller", 9000, 6000, 1000, 200, False),
+                              ("controller", "plant", 9001, 6000, 1000, 200, False)], started=zero)
+        logs = lab.verdicts()
+    for name, (_, got, link), (start, end) in zip(names, results, [(3.0, 3.5), (2.5, 3.0)], strict=True):
+        t, cause = same_fates(logs[name], got, 6000)
+        inside = [i for i, ti in enumerate(t) if start <= ti < end]
+        assert len(inside) > 200 and len(t) - len(inside) > 1000, f"{len(inside)} datagrams judged in the window"
+        assert [i for i in inside if cause[i] != "outage"] == [], "delivered during the outage"
+        assert [i for i, c in enumerate(cause) if c is not None and not start <= t[i] < end] == [], \
+            "dropped outside the outage"
+        assert link["dropped"]["outage"]["udp"] == len(inside)
         assert sum(v["udp"] for k, v in link["dropped"].items() if k != "outage") == 0
 
 
 def test_gilbert_elliott_bursts_have_the_configured_mean_length():
+    # a burst is timed on the switch's clock: between its first and last dropped datagram lies inside the bad
+    # period, between the delivered ones around it contains it; a switch or sender stalled by a busy machine
+    # moves datagrams across the period's edges, never those bounds (the model's exact mean: test_impair.py)
     net = NetworkSpec.parse(["plant>controller:burst=25%/10ms"], seed=5)
     n, rate = 10000, 2000
-    with Lab(HOSTS, net) as lab:
+    with Lab(HOSTS, net, log_verdicts=True) as lab:
         lab.set_time_zero()
-        [(sent, got, link)] = flows(lab, [("plant", "controller", 9000, n, rate, 200, True)])
-    t = sent["send_ns"]
-    bursts = runs(got.lost(n))
-    lengths = [(t[last] - t[first]) / 1e9 + 1.0 / rate for first, last in bursts]
-    mean = sum(lengths) / len(lengths)
+        [(_, got, link)] = flows(lab, [("plant", "controller", 9000, n, rate, 200, False)])
+        log = lab.verdicts()["plant>controller"]
+    t, cause = same_fates(log, got, n)
+    bursts = [(a, b) for a, b in runs(got.lost(n)) if a > 0 and b < n - 1]
+    inner = sum(t[b] - t[a] for a, b in bursts) / len(bursts)
+    outer = sum(t[b + 1] - t[a - 1] for a, b in bursts) / len(bursts)
     assert len(bursts) > 60, f"only {len(bursts)} bursts in {n / rate:g} s"
-    assert 0.007 < mean < 0.013, f"mean burst {mean * 1e3:.2f} ms for 10 ms configured"
+    assert inner < 0.013 and outer > 0.007, \
+        f"mean burst between {inner * 1e3:.2f} and {outer * 1e3:.2f} ms for 10 ms configured"
     assert 0.15 < sum(b - a + 1 for a, b in bursts) / n < 0.35
-    assert link["dropped"]["burst"]["udp"] == len(got.lost(n))
+    assert set(cause) == {None, "burst"} and link["dropped"]["burst"]["udp"] == len(got.lost(n))
 
 
 def test_full_loss_one_way_leaves_the_other_way_working():
