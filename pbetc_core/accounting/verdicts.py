@@ -11,7 +11,24 @@ import numpy as np
 
 from ..lyapunov import PerformanceState, Samples
 
-__all__ = ["Verdicts"]
+__all__ = ["Verdicts", "WORST_TIE", "later_worst"]
+
+WORST_TIE = 1e-12
+"""Ratios this close (relative) to the worst one are the same worst: the first sample that reached it is kept.
+V / barrier is 1 at every start of a barrier (V0 = V there), so the worst is often a tie that rounding alone
+would break, differently in two computations of one run (the monitor's blocks and the bag's)."""
+
+
+def later_worst(ratio: np.ndarray, t: np.ndarray, worst: float) -> tuple[float, float] | None:
+    """(ratio, t) of the first sample of a batch that reaches the batch's largest ratio (to WORST_TIE), if that
+    exceeds ``worst`` beyond WORST_TIE; None otherwise."""
+    if not len(ratio):
+        return None
+    best = float(np.max(ratio))
+    if not best > (worst * (1 + WORST_TIE) if worst > 0 else worst):
+        return None
+    first = int(np.argmax(ratio >= (best * (1 - WORST_TIE) if best > 0 else best)))
+    return float(ratio[first]), float(t[first])
 
 _RECENT_SAMPLES = 4096
 """Processed samples kept for the trigger's statuses that arrive after the monitor computed their sample."""
@@ -61,10 +78,9 @@ class Verdicts:
             self.violations += violated
             if epoch is not None:
                 self.by_epoch[epoch] = self.by_epoch.get(epoch, 0) + violated
-        ratio = np.where(t > 0, V / barrier, -np.inf)
-        worst = int(np.argmax(ratio))
-        if ratio[worst] > self.worst:
-            self.worst, self.worst_t = float(ratio[worst]), float(t[worst])
+        found = later_worst(np.where(t > 0, V / barrier, -np.inf), t, self.worst)
+        if found is not None:
+            self.worst, self.worst_t = found
         return barrier
 
     def crosscheck_batch(self, t: np.ndarray, V: np.ndarray, W: np.ndarray,

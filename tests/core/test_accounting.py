@@ -371,3 +371,16 @@ def test_a_trigger_heard_again_in_its_epoch_was_behind_not_gone(loop):
     assert acc.trigger_stalls == s["trigger_stalls"] == 1
     assert s["trigger_outages"] == 0 and s["trigger_outage_s"] == 0.0 and s["open_loop_s"] == base["open_loop_s"]
     assert comparable({**s, "trigger_stalls": 0}) == comparable(base)
+
+
+def test_the_worst_v_over_barrier_is_the_first_sample_that_reached_it():
+    """V / barrier is 1 at every barrier start: ties that rounding would break (differently for the monitor and
+    the bag) keep the first instant; a larger ratio beyond the tie replaces it."""
+    from pbetc_core.accounting.verdicts import WORST_TIE, later_worst
+
+    t = np.array([0.1, 0.2, 0.3])
+    assert later_worst(np.array([0.5, 1.0, 1.0 + 1e-15]), t, 0.0) == (1.0, 0.2)  # the first of a tie in a batch
+    assert later_worst(np.array([0.9, 1.0 + 1e-15, 0.7]), t, 1.0) is None  # a tie with an earlier batch's worst
+    assert later_worst(np.array([0.9, 1.0 + 100 * WORST_TIE, 0.7]), t, 1.0) == (1.0 + 100 * WORST_TIE, 0.2)
+    assert later_worst(np.array([-np.inf, 0.3, 0.2]), t, 0.0) == (0.3, 0.2)
+    assert later_worst(np.array([]), t[:0], 0.0) is None
