@@ -307,6 +307,11 @@ def _run_plain(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
             progress(n / n_samples)
 
 
+_MODAL_FIRST_SEGMENT = 16
+"""The modal engine's first segment after a block's start: shorter ones would save a few kept modes at the
+cost of a dozen array operations each (the self-triggered cells' blocks are often this short)."""
+
+
 def _run_modal(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, rec: _Recorder, u0: np.ndarray,
                n_samples: int, stride: int, period: float, progress: ProgressCallback) -> None:
     mp = model.modal()
@@ -336,7 +341,7 @@ def _run_modal(model: PlantModel, F: ProfileFunctionals, trigger: EventTrigger, 
         parts: list[list[np.ndarray]] = [[], [], [], []]
         lo = 0
         while lo < L:  # geometric segments: fast modes die out, later segments keep fewer
-            hi = min(L, max(2 * lo, lo + 1))
+            hi = min(L, max(2 * lo, lo + _MODAL_FIRST_SEGMENT))
             seg = steps[lo:hi]
             size = np.abs(e) * np.exp(mp.log_r * seg[0])
             significant = np.flatnonzero(size > rounding * scale)
