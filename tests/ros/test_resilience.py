@@ -12,10 +12,10 @@ from pbetc_ros.orchestration import StatusWatcher
 from pbetc_ros.summaries import status_key
 
 PETC = {"trigger.strategy": "p-petc", "trigger.c": 1.0, "loop.sensor_period": 0.01, "loop.telemetry_period": 0.2}
-RESTART = {**PETC, "loop.real_time_factor": 5.0}
-# a monitor joining a running loop must keep up with it from its first sample: 200 samples per wall second, where
-# at 5x real time a busy machine kept the restarted monitor behind and it took a minute to join
-REJOIN = {**PETC, "loop.real_time_factor": 2.0}
+# a node (re)joining a running loop must keep up with it from its first sample: 200 samples per wall second, where
+# at 5x real time a busy machine kept a restarted monitor, or a restarted trigger, over ten seconds behind for a
+# minute (the restarted trigger's inputs then acted seconds late and the loop diverged)
+REJOIN = RESTART = {**PETC, "loop.real_time_factor": 2.0}
 
 
 def start_loop(graph, record=False, **plant):
