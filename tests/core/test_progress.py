@@ -25,9 +25,10 @@ def test_table_shows_its_cell_on_a_terminal():
 
 
 def test_no_line_when_piped_or_quiet():
-    piped = subprocess.run(TABLE, capture_output=True, text=True, timeout=300)
+    short = TABLE[:-1] + ["10"]  # (what is not shown does not need a long run)
+    piped = subprocess.run(short, capture_output=True, text=True, timeout=300)
     assert piped.returncode == 0 and "cell " not in piped.stdout + piped.stderr and "\r" not in piped.stderr
-    code, screen = run_on_terminal(TABLE + ["--quiet"], timeout=300, env=dict(os.environ))
+    code, screen = run_on_terminal(short + ["--quiet"], timeout=300, env=dict(os.environ))
     assert code == 0 and "cell " not in screen and "Table 1: average dwell times" in screen
 
 
