@@ -241,7 +241,8 @@ class Lab:
         if line.strip() != b"ready":
             if proc.poll() is None:
                 proc.kill()
-            err = proc.stderr.read().decode(errors="replace").strip() if proc.wait(timeout=5.0) is not None else ""
+            proc.wait(timeout=5.0)
+            err = proc.stderr.read().decode(errors="replace").strip()
             raise LabError(f"host {host!r}: no private /dev/shm (unshare --mount, mount -t tmpfs): "
                            f"{err or 'no answer within %g s' % self.start_timeout}")
         proc.stderr.close()

@@ -138,6 +138,19 @@ def test_process_that_fails_to_start_leaves_nothing():
     assert leftovers(info) == []
 
 
+def test_a_host_without_its_own_dev_shm_is_a_one_line_error_and_leaves_nothing(monkeypatch):
+    import netlab.hosts
+
+    which = shutil.which
+    monkeypatch.setattr(netlab.hosts.shutil, "which",
+                        lambda name, **kw: "/nonexistent/unshare" if name == "unshare" else which(name, **kw))
+    lab = Lab(HOSTS)
+    with pytest.raises(LabError, match=r"host 'plant': no private /dev/shm .*unshare") as err:
+        lab.start()
+    assert "\n" not in str(err.value)
+    assert netns.listed(f"netlab-{lab.lab_id}-") == [] and not (RUN_DIR / lab.lab_id).exists()
+
+
 @pytest.mark.parametrize("mode, sig, code", [("wait", signal.SIGINT, 130), ("wait", signal.SIGTERM, -signal.SIGTERM),
                                              ("wait", signal.SIGHUP, -signal.SIGHUP), ("raise", None, 1),
                                              ("crash", None, 1)])
