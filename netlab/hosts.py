@@ -97,13 +97,15 @@ class Lab:
     ``hosts``: host names (lower-case, ``[a-z][a-z0-9_]*``, up to 20 characters), in address order.
     ``network``: the impairments (default: every link ideal); ``rtf``: initial real-time factor
     for simulation-time outages (``set_time_zero`` can change it); ``stats_path``: where to copy
-    the final stats JSON at teardown; ``stop_timeout``: seconds processes in the hosts get
+    the final stats JSON at teardown; ``start_timeout``: how long a host's /dev/shm holder and the switch may
+    take to say they are ready (a Python start-up on a busy machine: generous, it only bounds a wait);
+    ``stop_timeout``: seconds processes in the hosts get
     between SIGTERM and SIGKILL at teardown; ``log_verdicts``: the switch keeps, per link, when it judged each
     UDP datagram and its fate (``verdicts()``), so a test can check impairments against the switch's own clock.
     """
 
     def __init__(self, hosts: Sequence[str], network: NetworkSpec | None = None, *, rtf: float = 1.0,
-                 stats_path: str | Path | None = None, start_timeout: float = 10.0,
+                 stats_path: str | Path | None = None, start_timeout: float = 60.0,
                  stop_timeout: float = 3.0, handle_signals: bool = True, log_verdicts: bool = False) -> None:
         if isinstance(hosts, str) or not list(hosts):
             raise LabError("a lab needs a list of at least one host name")
