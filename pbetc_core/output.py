@@ -76,6 +76,8 @@ class Progress:
 
     ``progress(label, fraction, **fields)`` moves the bar to ``fraction`` of the work under
     ``label`` and shows ``fields`` (e.g. ``updates=7``) after it; ``done()`` removes the line.
+    tqdm's environment variables apply (``TQDM_MININTERVAL``, default 0.1 s between refreshes; ``TQDM_MINITERS=0``
+    with ``TQDM_MININTERVAL=0``: a refresh at every call).
     """
 
     def __init__(self, stream: IO[str] | None = None, enabled: bool | None = None) -> None:
@@ -103,7 +105,7 @@ class Progress:
             from tqdm import tqdm
 
             self._bar = tqdm(total=1.0, initial=fraction, desc=label, postfix=fields or None, file=self.stream,
-                             leave=False, dynamic_ncols=True, mininterval=0.2,
+                             leave=False, dynamic_ncols=True,
                              bar_format="{desc}: {percentage:5.1f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
             return
         if bar.desc != label:

@@ -16,10 +16,14 @@ TABLE = [sys.executable, "-m", "pbetc_core.cli", "table", "--horizon", "100"]
 
 
 def test_table_shows_its_cell_on_a_terminal():
-    code, screen = run_on_terminal(TABLE, timeout=300, env=dict(os.environ))
+    # tqdm's own settings (pbetc_core.output.Progress): a refresh at every call, so what is drawn does not depend
+    # on how fast this machine runs the cells
+    env = {**os.environ, "TQDM_MININTERVAL": "0", "TQDM_MINITERS": "0"}
+    code, screen = run_on_terminal(TABLE, timeout=300, env=env)
     assert code == 0, screen
-    cells = set(re.findall(r"cell (\d+)/21: (?:CETC|PETC|STC) c=[0-9.e+-]+", screen))
-    assert "1" in cells and len(cells) >= 3, screen[-2000:]
+    cells = re.findall(r"cell (\d+)/21: (?:CETC|PETC|STC) c=[0-9.e+-]+", screen)
+    assert sorted(set(map(int, cells))) == list(range(1, 22)), screen[-2000:]
+    assert [int(c) for c in cells] == sorted(int(c) for c in cells)  # in order, each cell once on its way
     assert "%|" in screen and "\r" in screen  # a refreshing bar
     assert "Table 1: average dwell times" in screen
 

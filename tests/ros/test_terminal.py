@@ -7,8 +7,11 @@ from tests.terminal import run_on_terminal
 
 
 def test_demo_live_line_and_foxglove_address(tmp_path, domain_id):
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
-    code, screen = run_on_terminal([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "4", "--no-record",
+    # at most real time (a lockstep cap): the 4 s run lasts at least 4 s, so statuses (every 0.5 s) reach the live
+    # line after the watcher has discovered the plant, however fast this machine is; tqdm refreshes at every status
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id), "TQDM_MININTERVAL": "0", "TQDM_MINITERS": "0"}
+    code, screen = run_on_terminal([sys.executable, "-m", "pbetc_core.cli", "demo", "--horizon", "4",
+                                    "--real-time-factor", "1", "--no-record",
                                     "--sensor-period", "0.01", "--foxglove", "--foxglove-port", "0",
                                     "--out", str(tmp_path / "out")],
                                    timeout=300, env=env)
