@@ -285,7 +285,17 @@ class LabLoop:
         return self.watcher_
 
     def _on_first_clock(self, wall: float, stamp: float) -> None:
+        """The relay's first /clock arrival (its reader thread): the time zero, and the counters at the clock's
+        start as soon as they can be read, with that message's stamp as their simulation time (a status may
+        come a discovery later, by when a short lockstep run can be over)."""
         self._set_time_zero(wall - stamp / self.rtf, "clock")
+        with self._zero_lock:
+            if "start" in self.snapshots:
+                return
+            try:
+                self._snapshot("start", sim_time=stamp)
+            except Exception:  # the lab is closing (a signal): no rates to give any more
+                pass
 
     def _set_time_zero(self, at: float, source: str) -> None:
         """Once only (the relay's reader thread and the main thread may both get here): setting it
@@ -317,17 +327,27 @@ class LabLoop:
                     sim = number(plant, "sim_time")
                     arrived = w.arrival.get("pbetc/plant", time.time())
                     self._set_time_zero(arrived - sim / self.rtf, "status")
-        self._snapshot("start")
+        with self._zero_lock:
+            if "start" not in self.snapshots:  # (no /clock seen: the status's time)
+                self._snapshot("start")
 
     def loop_finished(self) -> None:
         """The plant reached the horizon: snapshot the counters (the end of the rate window)."""
         self._snapshot("end")
 
-    def _snapshot(self, name: str) -> None:
-        """The counters now, and the plant's simulation time as last reported (per simulated second rates)."""
-        self.snapshots[name] = self.lab.stats()
-        if self.watcher_ is not None:
-            self.sim_times[name] = number(self.watcher_.values("pbetc/plant"), "sim_time")
+    def _snapshot(self, name: str, sim_time: float | None = None) -> None:
+        """The counters now, and the simulation time then (given, else the plant's as last reported), for per
+        simulated second rates."""
+        stats = self.lab.stats()
+        if sim_time is None and self.watcher_ is not None:
+            sim_time = number(self.watcher_.values("pbetc/plant"), "sim_time")
+        if sim_time is not None:
+            self.sim_times[name] = sim_time
+        self.snapshots[name] = stats
+
+    def restore_signal_handlers(self) -> None:
+        """After a teardown under deferred signals: the handlers the lab found (netlab.hosts.Lab)."""
+        self.lab.restore_signal_handlers()
 
     def close(self) -> dict[str, Any] | None:
         """Tear the lab down (idempotent); the final counters."""

@@ -76,6 +76,9 @@ def link_bytes(net: Mapping[str, Any], a: str = "plant", b: str = "controller") 
         raise ValueError("the run has no counter snapshots at the clock's start and the horizon")
     wall_s = float(end["uptime_s"]) - float(start["uptime_s"])
     sim_s = float(at["end"]) - float(at["start"])
+    if not (sim_s > 0 and wall_s > 0):
+        raise ValueError(f"the run's rate window is empty (t = {float(at['start']):g} to {float(at['end']):g} s, "
+                         f"{wall_s:.3g} wall s): its counters at the clock's start were read only at the horizon")
     out: dict[str, Any] = {"hosts": [a, b], "sim_s": sim_s, "wall_s": wall_s, "directions": {}}
     for name in (f"{a}>{b}", f"{b}>{a}"):
         x, y = start["links"][name], end["links"][name]
