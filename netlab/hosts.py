@@ -425,13 +425,18 @@ class Lab:
 
     def _restore_handlers(self) -> None:
         atexit.unregister(self.close)
+        self.restore_signal_handlers()
+
+    def restore_signal_handlers(self) -> None:
+        """Put back the handlers found at ``start`` where the lab's are still in place. ``close`` does; call it
+        again after a block that put a handler over the lab's while it closed and its own back afterwards
+        (pbetc_ros.launch.signals_deferred): until then the closed lab's handler hands each signal on as if
+        it were not there."""
         if threading.current_thread() is not threading.main_thread():
             return
         for sig, prev in self._prev_handlers.items():
             if signal.getsignal(sig) == self._on_signal:
                 signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
-        # (kept: a handler put over ours, e.g. pbetc_ros.launch.signals_deferred, may put ours back after the
-        # close; a closed lab's handler then hands the signal on as if it were not there)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         if os.getpid() != self._owner_pid:

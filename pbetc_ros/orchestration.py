@@ -238,6 +238,8 @@ class ClosedLoop:
             # inside the teardown it would leave the nodes running and their files behind
             with signals_deferred():
                 teardown.close()
+            if lab is not None:  # (a signal taken above has ended the run by now)
+                lab.restore_signal_handlers()
         outcomes = {name: node.outcome() for name, node in graph.nodes.items()}
         result: RunResult = {"codes": self.codes, "wall_s": wall_s, "domain_id": graph.domain_id,
                              "outcomes": outcomes}

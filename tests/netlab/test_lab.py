@@ -219,6 +219,9 @@ def test_a_closed_labs_handler_put_back_by_another_hands_the_signal_on():
     """A handler put over the lab's while it closes (a run's teardown deferring Ctrl-C) puts the lab's back
     afterwards: that closed lab's handler must act as if it were not there, not swallow the signal."""
     before = signal.getsignal(signal.SIGINT)
+    # Python's own handler under the lab's (a closed lab of an earlier test in this process may still be there,
+    # handing the signal on to whatever it found)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with Lab(HOSTS):
             labs = signal.getsignal(signal.SIGINT)
