@@ -19,6 +19,18 @@ _TIERS = {"ros": ("ros",), "lab": ("ros", "lab")}
 """Directory under tests/ -> its markers; any other directory (and tests/ itself) is ``unit``."""
 
 
+def pytest_configure(config):
+    """Ctrl-C and hang-up as on a terminal: a run started in the background of a script (``make test &``, under
+    nohup or a job runner) inherits SIGINT (and SIGHUP) ignored, and so would every process the tests start, while
+    the tests of Ctrl-C, SIGHUP and teardown send them and wait for what they do."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         try:
