@@ -175,9 +175,19 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     network = np.array([p["network"] for p in kept]) / 1e3
     assert len(network) >= len(delays) - 1 and np.all(network >= 0.049), \
         f"sent -> received {np.round(network * 1e3, 2).tolist()} ms; where the delays went: {parts}"
-    # the whole delay adds the trigger's reaction (up to 300 ms beside a second job): never shorter than the
-    # link's 50 ms, less the 1 ms of stamping
-    assert float(np.min(delays)) >= 0.049, \
+    # the monitor's delay is the plant's own: application (its sample when U_j arrived) minus t_j, the sum of
+    # the parts; a monitor that let U_j act from t_j (or from the trigger's send) would differ
+    part = {p["j"]: p for p in kept}
+    for r in records:
+        if r["j"] in part:
+            q = part[r["j"]]
+            assert r["delay_s"] * 1e3 == pytest.approx(q["trigger"] + q["network"] + q["plant"], abs=0.2), (r, q)
+    # and adds the trigger's reaction (up to 300 ms beside a second job) to the link's 50 ms (less the 1 ms of
+    # stamping): never shorter, unless the plant's clock was more than a sample behind the wall clock when
+    # U_j arrived (real-time pacing on a loaded machine: the samples it had not reached yet are time the input
+    # did not have to wait; "plant" < -10 ms in the parts)
+    on_time = [r["delay_s"] for r in records if r["j"] not in part or -part[r["j"]]["plant"] <= sp * 1e3]
+    assert len(on_time) >= 3 and min(on_time) >= 0.049, \
         f"actuation delays {np.round(delays * 1e3, 2).tolist()} ms; where they went: {parts}"
     assert mon["actuation"][0]["delay_s"] == pytest.approx(0.0, abs=1e-12)
 
