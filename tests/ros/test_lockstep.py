@@ -83,12 +83,14 @@ def test_the_real_time_factor_is_a_cap(tmp_path, domain_id):
 
 def test_a_participant_that_dies_is_left_out_after_the_timeout(tmp_path, domain_id):
     """SIGKILL of the monitor: the plant waits for it for loop.lockstep_timeout, then leaves it out, says so
-    (ERROR) and finishes; the trigger's loop is unaffected."""
+    (ERROR) and finishes; the trigger's loop is unaffected. At most 2x real time (lockstep's cap): the 10 s run lasts
+    5 s at least, so the monitor dies mid-run however fast this machine is (uncapped, a fast CPU finished the run
+    before the orchestrator had seen the plant start and killed the monitor)."""
     def kill_monitor(graph):
         os.kill(graph.nodes["monitor"].proc.pid, signal.SIGKILL)
 
     run = run_graph(tmp_path, str(PAPER_EXAMPLE_YAML),
-                    LoopOptions("p-petc", 10.0, 0.0, c=1.0, pacing="lockstep", domain_id=domain_id,
+                    LoopOptions("p-petc", 10.0, 2.0, c=1.0, pacing="lockstep", domain_id=domain_id,
                                 extra={"loop.lockstep_timeout": 2.0}),
                     LoopHooks(after_start=kill_monitor))
     plant = run["plant"]
