@@ -24,7 +24,7 @@ from ..output_feedback import OutputPerformanceTracker
 from ..output_scenario import OutputScenario
 from .loop import Key, LoopAccounting, _ns
 from .records import Processed
-from .verdicts import later_worst
+from .verdicts import beyond_worst
 
 __all__ = ["OutputAccounting"]
 
@@ -122,9 +122,8 @@ class OutputAccounting(LoopAccounting):
             ratio = float(self.state.lyapunov(nw2, p.m[i])) / float(p.barrier[i])
             self.truth_compared += 1
             self.truth_above += ratio > 1 + self.state.BARRIER_RTOL
-            found = later_worst(np.array([ratio]), np.array([float(ti)]), self.truth_worst)
-            if found is not None:
-                self.truth_worst, self.truth_worst_t = found
+            if beyond_worst(ratio, self.truth_worst):  # one reading: the batch rule of later_worst
+                self.truth_worst, self.truth_worst_t = ratio, float(ti)
         last = _ns(float(p.t[-1]))
         for kept in (self._truth, self._power):  # profile samples between readings, readings judged
             for key in [k for k in kept if k < last]:

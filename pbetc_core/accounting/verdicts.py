@@ -11,7 +11,7 @@ import numpy as np
 
 from ..lyapunov import PerformanceState, Samples
 
-__all__ = ["Verdicts", "WORST_TIE", "later_worst"]
+__all__ = ["Verdicts", "WORST_TIE", "beyond_worst", "later_worst"]
 
 WORST_TIE = 1e-12
 """Ratios this close (relative) to the worst one are the same worst: the first sample that reached it is kept.
@@ -19,13 +19,18 @@ V / barrier is 1 at every start of a barrier (V0 = V there), so the worst is oft
 would break, differently in two computations of one run (the monitor's blocks and the bag's)."""
 
 
+def beyond_worst(ratio: float, worst: float) -> bool:
+    """Whether ``ratio`` exceeds ``worst`` by more than WORST_TIE (a tie keeps the earlier worst)."""
+    return ratio > (worst * (1 + WORST_TIE) if worst > 0 else worst)
+
+
 def later_worst(ratio: np.ndarray, t: np.ndarray, worst: float) -> tuple[float, float] | None:
     """(ratio, t) of the first sample of a batch that reaches the batch's largest ratio (to WORST_TIE), if that
-    exceeds ``worst`` beyond WORST_TIE; None otherwise."""
+    is :func:`beyond_worst`; None otherwise."""
     if not len(ratio):
         return None
     best = float(np.max(ratio))
-    if not best > (worst * (1 + WORST_TIE) if worst > 0 else worst):
+    if not beyond_worst(best, worst):
         return None
     first = int(np.argmax(ratio >= (best * (1 - WORST_TIE) if best > 0 else best)))
     return float(ratio[first]), float(t[first])
