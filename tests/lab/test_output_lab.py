@@ -9,12 +9,13 @@ Why the bounds hold under any load. The link's bytes are of two kinds (``pbetc_r
 the loop's topics (profile or measurement, inputs, acknowledgements, progress, with their datagrams' headers)
 are exact per simulated second in lockstep; statuses, discovery and idle heartbeats follow wall-clock timers,
 so a slow (loaded) run carries more of them per simulated second, never more per wall second. The window runs
-from the counters read at the relay's first /clock (its stamp is the window's start) to the horizon. Measured with
-these horizons (2-core AMD EPYC VM, 2026-12-21): loop bytes 2.28 MB (state) against 64 kB (output) per simulated
-second, 35x; wall-clock traffic 5 kB (state) and 8 kB (output: three readers beside the plant) per wall second;
-both together at real-time pace 2.29 MB against 73 kB, 32x. The bounds use the loop bytes per simulated second
-and the wall-clock traffic per wall second, so 10x holds with a margin of 3.5x and 3.2x however slowly the
-machine ran the loops.
+from the counters read at the relay's first /clock (its stamp is the window's start) to the horizon; each run
+lasts 5 wall seconds at least. Measured with these horizons and caps (three runs, 2-core AMD EPYC VM,
+2026-12-21): loop bytes 2.28-2.29 MB (state) against 66 kB (output) per simulated second, 35x; wall-clock traffic
+12-16 kB (state) and 18-19 kB (output: three readers beside the plant) per wall second; both together at
+real-time pace 2.30 MB against 84-85 kB, 27x. The bounds use the loop bytes per simulated second and the
+wall-clock traffic per wall second, so 10x holds with a margin of 3.5x and 2.7x however slowly the machine ran
+the loops.
 """
 import signal
 
@@ -31,10 +32,11 @@ PROFILE_MESSAGE = 1688  # bytes of one profile DATA submessage at least (201 flo
 
 def lockstep_run(out, domain_id, tracker, horizon, extra, record):
     handlers = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)]
-    # at most real time (a lockstep cap): the run lasts its horizon at least, much longer than the relay takes to
-    # discover the plant and read the counters at its first /clock, however fast this machine is
-    run = run_graph(out, PAPER, LoopOptions("p-cetc", horizon, 1.0, c=1.0, pacing="lockstep", domain_id=domain_id,
-                                            network=NetworkSpec(), record=record, extra=extra),
+    # 5 wall seconds at least (lockstep's cap at horizon / 5 s): the relay is no lockstep peer and reads its first
+    # /clock, where the counters' window starts, a discovery after the plant's clock started (measured up to
+    # 2 s; Fast DDS announces a participant every 3 s after the first burst), however fast this machine is
+    run = run_graph(out, PAPER, LoopOptions("p-cetc", horizon, horizon / 5.0, c=1.0, pacing="lockstep",
+                                            domain_id=domain_id, network=NetworkSpec(), record=record, extra=extra),
                     LoopHooks(after_start=lambda graph: tracker.note()))
     assert run["codes"] == {name: 0 for name in run["codes"]}, run["codes"]
     assert run["plant"]["dropped_peers"] == [] and run["trigger"]["lost_samples"] == 0
