@@ -190,14 +190,17 @@ def test_bag_times_are_receive_and_source_timestamps(recorded):
 
 
 def test_ctrl_c_during_replay_says_the_replay_is_partial(recorded, domain_id):
-    """SIGINT mid-replay: exit code 130 and a line saying how much was published, not a silent 0."""
+    """SIGINT mid-replay: exit code 130 and a line saying how much was published, not a silent 0.
+
+    Without ``--wait-for`` the player starts at once, so the listener's discovery eats into the replay: at
+    rate 0.1 the bag (recorded in about 2 wall s) takes about 20 s, far longer than discovery beside a busy CPU."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     import msg_schemas as ms
 
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
-    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "replay", recorded["bag"], "--rate", "0.5",
+    proc = subprocess.Popen([sys.executable, "-m", "pbetc_core.cli", "replay", recorded["bag"], "--rate", "0.1",
                              "--topics", "/pbetc/profile"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     context = rclpy.Context()
@@ -209,8 +212,9 @@ def test_ctrl_c_during_replay_says_the_replay_is_partial(recorded, domain_id):
     node.create_subscription(ms.PROFILE.msg_class(), ms.PROFILE.name, got.append, ms.PROFILE.qos_profile())
     try:
         deadline = time.monotonic() + 60
-        while len(got) < 100:
-            assert proc.poll() is None, proc.communicate()
+        while len(got) < 10:
+            assert proc.poll() is None, ("the replay ended before 10 replayed profiles arrived", len(got),
+                                         proc.communicate())
             assert time.monotonic() < deadline, "no replayed profile arrived within 60 s"
             executor.spin_once(timeout_sec=0.1)
         proc.send_signal(signal.SIGINT)
