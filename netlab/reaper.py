@@ -81,7 +81,10 @@ def destroy(lab_id: str, record: dict[str, Any] | None = None, grace: float = 0.
     ``grace`` s, SIGKILL), its switch, its namespaces, its record directory."""
     record = record if record is not None else (read_record(lab_id) or {})
     names = set(netns.listed(f"{NS_PREFIX}{lab_id}-")) | set(record.get("namespaces", []))
-    inodes = set(record.get("inodes", []))
+    # only the namespaces that still have the lab's names: the kernel gives a freed namespace's inode number to
+    # the next namespace made on the machine at once, so a recorded inode without its name (a teardown cut off
+    # after it removed names) may be another's namespace by now, whose processes are not the lab's
+    inodes: set[int] = set()
     for name in names:
         try:
             inodes.add(netns.inode(name))

@@ -7,11 +7,13 @@ kernel), and neither the switch nor any process started in the hosts alive.
 """
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -199,6 +201,33 @@ def test_reaper_removes_the_lab_of_a_sigkilled_owner_and_switch():
     assert leftovers(info), "nothing was left to reap: the test would prove nothing"
     assert reap(only=info["lab_id"]) == [info["lab_id"]]  # (only: another worker's lab start reaps dead labs too)
     assert leftovers(info) == []
+
+
+def test_the_reaper_leaves_alone_a_namespace_that_took_a_dead_labs_inode():
+    """A record whose namespaces are gone (a teardown cut off after it removed them): the kernel has given their
+    inode numbers to newer namespaces, so the reaper must not take a process in such a namespace for the lab's."""
+    from netlab.reaper import write_record
+
+    other = f"pbetc-test-{os.getpid()}-{secrets.token_hex(3)}"
+    inode = netns.create(other)
+    sleeper = subprocess.Popen(netns.enter_argv(other, SLEEP))
+    try:
+        deadline = time.monotonic() + 10
+        while not netns.inside(sleeper.pid, inode):
+            assert sleeper.poll() is None and time.monotonic() < deadline, "the sleeper did not enter its namespace"
+            time.sleep(0.01)  # nsenter has no event to wait on; it execs within milliseconds
+        gone = subprocess.Popen(["true"])
+        gone.wait()
+        lab_id = f"{gone.pid}-{secrets.token_hex(3)}"
+        write_record(lab_id, {"lab_id": lab_id, "owner_pid": gone.pid, "owner_start": 0, "hosts": ["plant"],
+                              "namespaces": [f"netlab-{lab_id}-plant"], "inodes": [inode]})
+        assert reap(only=lab_id) == [lab_id]
+        assert sleeper.poll() is None, "the reaper killed a process of a namespace that is not the lab's"
+        assert not (RUN_DIR / lab_id).exists()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+        netns.remove(other)
 
 
 def test_two_labs_at_once_do_not_collide():
