@@ -30,9 +30,49 @@ SLEEP = [sys.executable, "-c", "import time; time.sleep(120)"]
 OWNER = Path(__file__).with_name("lab_owner.py")
 
 
+_PINS: list[int] = []  # this test's open namespace files (see pin)
+
+
+@pytest.fixture(autouse=True)
+def _unpin():
+    yield
+    while _PINS:
+        os.close(_PINS.pop())
+
+
+def pin(names):
+    """Open the namespaces still named ``names`` until the test ends; returns their inodes. A freed namespace's
+    inode number goes to the next namespace made on the machine at once (another worker's lab): held open, the
+    lab's namespaces outlive its teardown, so a process found in them later is the lab's."""
+    inodes = []
+    for name in names:
+        try:
+            fd = os.open(netns.path(name), os.O_RDONLY)
+        except OSError:  # already removed: it may be freed, its number another's, so it is not checked
+            continue
+        _PINS.append(fd)
+        inodes.append(os.fstat(fd).st_ino)
+    return inodes
+
+
+def held_besides_pins(inodes):
+    """Processes in or holding one of ``inodes``, this one only for a file other than its pins."""
+    me = os.getpid()
+    found = [p for p in netns.holders(inodes) if p != me]
+    wanted = {f"net:[{i}]" for i in inodes}
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            if int(fd) not in _PINS and os.readlink(f"/proc/self/fd/{fd}") in wanted:
+                found.append(me)
+                break
+        except OSError:
+            continue
+    return sorted(found)
+
+
 def describe(lab, kids=()):
     return {"lab_id": lab.lab_id, "inodes": lab.netns_inodes(), "switch_pid": lab.switch_pid,
-            "children": [k.pid for k in kids]}
+            "children": [k.pid for k in kids], "pinned": pin(map(lab.netns, lab.hosts))}
 
 
 def leftovers(info):
@@ -42,7 +82,7 @@ def leftovers(info):
         out.append(f"namespaces {names}")
     if (RUN_DIR / info["lab_id"]).exists():
         out.append("record directory")
-    holders = netns.holders(info["inodes"])
+    holders = held_besides_pins(info["pinned"])
     if holders:
         out.append(f"processes in or holding the namespaces: {holders}")
     alive = [p for p in [info["switch_pid"], *info["children"]] if p and netns.alive(p)]
@@ -60,6 +100,7 @@ def start_owner(mode):
         proc.kill()
         pytest.fail(f"lab owner ({mode}) did not start: {proc.communicate(timeout=10)[1].decode()[-800:]}")
     info = json.loads(line)
+    info["pinned"] = pin(netns.listed(f"netlab-{info['lab_id']}-"))
     if mode == "wait":  # (the other modes are already tearing down)
         assert len(netns.listed(f"netlab-{info['lab_id']}-")) == 3
         assert netns.alive(info["switch_pid"]) and all(netns.alive(p) for p in info["children"])
@@ -119,7 +160,7 @@ def test_normal_end_and_exception_leave_nothing():
         kids = [lab.popen(h, SLEEP) for h in HOSTS]
         kids.append(lab.popen("plant", ["sh", "-c", "sleep 120 & wait"]))
         info = describe(lab, kids)
-        assert netns.holders(info["inodes"])
+        assert netns.pids_in(info["inodes"])
     assert leftovers(info) == []
     assert all(k.returncode is not None for k in kids)
 
