@@ -162,7 +162,8 @@ class Lab:
 
     def netns_inodes(self) -> list[int]:
         """Inodes of the hosts' namespaces: ``netns.holders(lab.netns_inodes())`` lists every
-        process still inside or holding one (empty after teardown)."""
+        process still inside or holding one. After teardown a number can name a newer namespace at once
+        (the kernel reuses it): to check a teardown, hold the namespace files open before it."""
         return list(self._record.get("inodes", []))
 
     def _check_host(self, host: str) -> str:
