@@ -13,10 +13,14 @@ command runs is printed once, after it.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 from .engines import DEFAULT_ENGINE, ENGINES
 from .errors import PbetcError
@@ -267,23 +271,48 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command in ``argv`` (the process's arguments if None) and return its exit code.
+
+    Ctrl-C ends a command after its teardown with ``pbetc: interrupted`` and 130. Further Ctrl-C from then on
+    are ignored: they would only cut those last lines off with a traceback. As the process's own command
+    (``argv`` None) that lasts until the process exits; called with ``argv``, the SIGINT handler in place
+    before is put back on return."""
+    own_process = argv is None
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            code = int(args.func(args))
-        except PbetcError as exc:
+            try:
+                code = int(args.func(args))
+            except PbetcError as exc:
+                _print_warnings(caught)
+                print(f"pbetc: error: {exc}", file=sys.stderr)
+                return exc.exit_code
             _print_warnings(caught)
-            print(f"pbetc: error: {exc}", file=sys.stderr)
-            return exc.exit_code
+            return code
         except KeyboardInterrupt:
-            _print_warnings(caught)
-            print("pbetc: interrupted", file=sys.stderr)
+            previous = _ignore_interrupts()
+            try:
+                _print_warnings(caught)
+                print("pbetc: interrupted", file=sys.stderr)
+            finally:
+                if previous is not None and not own_process:
+                    signal.signal(signal.SIGINT, previous)
             return 130
-    _print_warnings(caught)
-    return code
+
+
+def _ignore_interrupts() -> signal.Handlers | Callable[[int, FrameType | None], Any] | int | None:
+    """Ignore SIGINT (main thread only) and return the handler it replaces. A SIGINT taken before the
+    handler is swapped raises once more and is taken here too; once it is ignored, pending ones are dropped."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    while True:
+        try:
+            return signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except KeyboardInterrupt:
+            continue
 
 
 def _print_warnings(caught: list[warnings.WarningMessage]) -> None:
@@ -293,7 +322,8 @@ def _print_warnings(caught: list[warnings.WarningMessage]) -> None:
     from .design import DesignWarning
 
     seen = set()
-    for w in caught:
+    while caught:  # taken off the list: an interrupted print goes on where it stopped
+        w = caught.pop(0)
         if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning)) and (
                 "site-packages" in w.filename or "dist-packages" in w.filename):
             continue

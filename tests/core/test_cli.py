@@ -168,3 +168,20 @@ def test_json_outputs_are_strict(tmp_path):
     assert "NaN" not in text and "Infinity" not in text
     s = json.loads(text)
     assert s["updates"] == 1 and s["avg_dwell_s"] is None and s["min_dwell_s"] is None
+
+
+def test_ctrl_c_in_a_command_run_in_process_gives_130_and_puts_the_sigint_handler_back(monkeypatch, capsys):
+    """Called with ``argv`` (as from a script or a test), ``main`` ignores SIGINT only while it prints its last
+    lines after an interrupt: the caller gets its own handler back, not a process deaf to Ctrl-C."""
+    import signal
+
+    import pbetc_core.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(cli, "cmd_design", interrupted)
+    assert main(["design"]) == 130
+    assert capsys.readouterr().err.strip().endswith("pbetc: interrupted")
+    assert signal.getsignal(signal.SIGINT) is before

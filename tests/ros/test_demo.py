@@ -144,19 +144,15 @@ def test_ctrl_c_pressed_again_while_the_demo_stops_still_stops_every_node(tmp_pa
     out = tmp_path / "out"
     proc = _demo_with_nodes_up(out, domain_id)
     try:
-        # one SIGINT every 10 ms until the first node is gone (the teardown has begun and got as far as stopping
-        # nodes), then ten more: every step of the teardown up to there gets one
-        deadline, extra = time.monotonic() + 60, 10
-        while extra and proc.poll() is None:
-            assert time.monotonic() < deadline, "no node stopped within 60 s of the first SIGINT"
+        # one SIGINT every 10 ms from the first until the demo has ended: every step of its teardown, and of what
+        # it prints after the teardown, gets one
+        deadline = time.monotonic() + 120
+        while proc.poll() is None:
+            if time.monotonic() > deadline:
+                pytest.fail("the demo did not end within 120 s of its first SIGINT")
             proc.send_signal(signal.SIGINT)
             time.sleep(0.01)
-            if len(processes_naming(str(out))) < 3:
-                extra -= 1
-        try:
-            _, err = proc.communicate(timeout=120)
-        except subprocess.TimeoutExpired:
-            pytest.fail("the demo did not end within 120 s of its last SIGINT")
+        _, err = proc.communicate()
         running = processes_naming(str(out))
     finally:
         if proc.poll() is None:
@@ -165,6 +161,5 @@ def test_ctrl_c_pressed_again_while_the_demo_stops_still_stops_every_node(tmp_pa
         for pid in processes_naming(str(out)):
             os.kill(pid, signal.SIGKILL)  # the test's own nodes, if the demo could not stop them
     assert running == [], f"nodes left behind by Ctrl-C pressed during the teardown: {running}"
-    # 130 from "pbetc: interrupted", or the death by SIGINT of a process that got one more after its teardown
-    assert proc.returncode in (130, -signal.SIGINT), err.decode()[-2000:]
+    assert proc.returncode == 130, err.decode()[-2000:]  # "pbetc: interrupted"
     assert "Traceback" not in err.decode(), err.decode()[-2000:]
