@@ -146,22 +146,51 @@ def dds_shm_files(prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES) -> set[str]:
         return set()
 
 
-def _mapped_files(ignore_pids: frozenset[int] = frozenset()) -> set[str]:
+FileId = tuple[int, int]
+"""(st_dev, st_ino): one file, whichever mount namespace names it. A lab host has its own tmpfs on /dev/shm
+(:mod:`netlab.hosts`), where Fast DDS names its files as on the machine's: by path, a node's
+``/dev/shm/fastrtps_port7000`` there would be taken for the machine's file of that name."""
+
+
+def _used_ids(ignore_pids: frozenset[int] = frozenset()) -> set[FileId]:
     """Every file some live process (but ``ignore_pids``) has mapped or open: a file in use is never removed."""
-    return _files_of({int(pid) for pid in filter(str.isdigit, os.listdir("/proc"))} - ignore_pids)
+    return _ids_of({int(pid) for pid in filter(str.isdigit, os.listdir("/proc"))} - ignore_pids)
 
 
-def _files_of(pids: set[int]) -> set[str]:
-    """The paths the processes ``pids`` have mapped or open now (a process gone meanwhile adds none)."""
-    used: set[str] = set()
+def _ids_of(pids: set[int]) -> set[FileId]:
+    """The files the processes ``pids`` have mapped or open now (a process gone meanwhile adds none): from the
+    device and inode columns of their maps and a stat of their open files."""
+    used: set[FileId] = set()
     for pid in pids:
         try:
             with open(f"/proc/{pid}/maps") as f:
-                used.update(line.split(None, 5)[5].strip() for line in f if len(line.split(None, 5)) == 6)
-            used.update(os.path.realpath(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd"))
+                for line in f:
+                    fields = line.split(None, 5)
+                    if len(fields) == 6 and fields[4] != "0":
+                        major, minor = fields[3].split(":")
+                        used.add((os.makedev(int(major, 16), int(minor, 16)), int(fields[4])))
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except (OSError, ValueError):
+            continue
+        for fd in fds:
+            try:
+                st = os.stat(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            used.add((st.st_dev, st.st_ino))
+    return used
+
+
+def _shm_ids(names: set[str]) -> dict[str, FileId]:
+    """The identities of the files ``names`` in the machine's /dev/shm (a file gone meanwhile is left out)."""
+    out = {}
+    for name in names:
+        try:
+            st = os.stat(SHM / name)
         except OSError:
             continue
-    return used
+        out[name] = (st.st_dev, st.st_ino)
+    return out
 
 
 def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
@@ -171,8 +200,8 @@ def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXE
     new = dds_shm_files(prefixes) - before
     if not new:
         return set()
-    used = _mapped_files(ignore_pids)
-    return {n for n in new if str(SHM / n) not in used}
+    used = _used_ids(ignore_pids)
+    return {n for n, i in _shm_ids(new).items() if i not in used}
 
 
 def orphan_port_mutexes(before: set[str]) -> set[str]:
@@ -213,8 +242,10 @@ def _process_tree(roots: set[int]) -> set[int]:
 
 
 def shm_files_of(pids: set[int]) -> set[str]:
-    """The /dev/shm files the processes ``pids`` have mapped or open now."""
-    return {Path(p).name for p in _files_of(pids) if p.startswith(f"{SHM}/")}
+    """The files of the machine's /dev/shm that the processes ``pids`` have mapped or open now (not those of
+    a lab host's own /dev/shm, whatever their names)."""
+    used = _ids_of(pids)
+    return {n for n, i in _shm_ids(dds_shm_files(("",))).items() if i in used}
 
 
 def _unlink(names: set[str]) -> list[str]:
@@ -320,8 +351,10 @@ class Graph:
         """Remove what Fast DDS left in /dev/shm since the graph started: every unused file of ours if a node
         died by a signal (it leaves its own), else the files the nodes used that no live process uses any more
         (a port segment can outlive a clean exit when its last user goes) and orphaned port semaphores (see
-        :func:`orphan_port_mutexes`). Call it again after closing a participant of this process."""
-        if any(n.proc.returncode is not None and n.proc.returncode < 0 for n in self.nodes.values()):
+        :func:`orphan_port_mutexes`). Call it again after closing a participant of this process. Placed nodes
+        (a lab's hosts) have their own /dev/shm, which goes with the lab: none of their files is here."""
+        if self.placement is None and any(n.proc.returncode is not None and n.proc.returncode < 0
+                                          for n in self.nodes.values()):
             return remove_stale_dds_shm(self._shm_before)
         # the graph's own files first: a port segment removed here turns its semaphore into an orphan
         removed = _unlink(stale_dds_shm(self._shm_before) & with_port_companions(self._shm_used))

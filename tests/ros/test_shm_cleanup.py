@@ -50,3 +50,30 @@ def test_a_port_of_the_graph_goes_with_its_lock_and_semaphore_but_nothing_else(s
     graph._shm_used.add("fastrtps_port99904")  # as if a node had mapped the segment when it was noted
     assert sorted(graph.remove_stale_shm()) == sorted(ours)
     assert all((SHM / n).exists() for n in other)
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not __import__("shutil").which("unshare"),
+                    reason="needs root and unshare for a private /dev/shm")
+def test_a_file_of_the_same_name_in_a_private_dev_shm_is_another_file(shm_names):
+    """A lab host's node has its own /dev/shm, where Fast DDS names its files as on the machine's (every
+    participant's first port is fastrtps_port7000): its files neither keep the machine's file of that name
+    in use nor count as the machine's."""
+    import subprocess
+
+    from pbetc_ros.launch import shm_files_of, stale_dds_shm
+
+    before = dds_shm_files()
+    name = shm_names("fastrtps_port99906")  # on the machine, used by nobody
+    script = f"mount -t tmpfs pbetc-test /dev/shm && exec 3>/dev/shm/{name} && echo ready && exec sleep 60"
+    holder = subprocess.Popen(["unshare", "--mount", "--propagation", "private", "sh", "-c", script],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == b"ready", holder.stderr.read().decode()
+        assert os.path.realpath(f"/proc/{holder.pid}/fd/3") == str(SHM / name)  # the same path, by name
+        assert name in stale_dds_shm(before)
+        assert name not in shm_files_of({holder.pid})
+        with open(SHM / name):  # the machine's file in use: not stale, and this process's
+            assert name not in stale_dds_shm(before) and name in shm_files_of({os.getpid()})
+    finally:
+        holder.kill()
+        holder.wait()
