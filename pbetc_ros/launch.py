@@ -196,12 +196,23 @@ def _shm_ids(names: set[str]) -> dict[str, FileId]:
 def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
                   ignore_pids: frozenset[int] = frozenset()) -> set[str]:
     """The Fast DDS files (or others by ``prefixes``) created since ``before`` that no live process uses
-    (``ignore_pids``: processes about to exit, whose use does not count)."""
+    (``ignore_pids``: processes about to exit, whose use does not count). A port's semaphore
+    ``sem.fastrtps_port<N>_mutex`` is open only while a participant opens the port, so it counts as in use
+    while its segment ``fastrtps_port<N>`` is there and not stale itself."""
     new = dds_shm_files(prefixes) - before
     if not new:
         return set()
     used = _used_ids(ignore_pids)
-    return {n for n, i in _shm_ids(new).items() if i not in used}
+    stale = {n for n, i in _shm_ids(new).items() if i not in used}
+    present = dds_shm_files()
+    return {n for n in stale if (port := _port_of_mutex(n)) is None or port not in present or port in stale}
+
+
+def _port_of_mutex(name: str) -> str | None:
+    """``fastrtps_port<N>`` for the semaphore ``sem.fastrtps_port<N>_mutex``, else None."""
+    if name.startswith("sem.fastrtps_port") and name.endswith("_mutex"):
+        return name.removeprefix("sem.").removesuffix("_mutex")
+    return None
 
 
 def orphan_port_mutexes(before: set[str]) -> set[str]:
@@ -211,8 +222,7 @@ def orphan_port_mutexes(before: set[str]) -> set[str]:
     once under a CPU hog, left by the test process's own status watcher); removing a segment or a
     semaphore whose segment exists could break a live participant, so nothing else is touched."""
     files = dds_shm_files()
-    return {n for n in stale_dds_shm(before) if n.startswith("sem.fastrtps_port") and n.endswith("_mutex")
-            and n.removeprefix("sem.").removesuffix("_mutex") not in files}
+    return {n for n in stale_dds_shm(before) if (port := _port_of_mutex(n)) is not None and port not in files}
 
 
 def with_port_companions(names: set[str]) -> set[str]:

@@ -77,3 +77,18 @@ def test_a_file_of_the_same_name_in_a_private_dev_shm_is_another_file(shm_names)
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_a_port_semaphore_is_in_use_while_its_port_segment_is(shm_names):
+    """A live participant keeps its port segment mapped but its semaphore open only while it opens the port:
+    the semaphore is not stale (a cleanup beside a running loop must not take it) until the segment is."""
+    from pbetc_ros.launch import stale_dds_shm
+
+    before = dds_shm_files()
+    segment, mutex = shm_names("fastrtps_port99907"), shm_names("sem.fastrtps_port99907_mutex")
+    fd = os.open(SHM / segment, os.O_RDONLY)  # the participant that owns the port
+    try:
+        assert stale_dds_shm(before) & {segment, mutex} == set()
+    finally:
+        os.close(fd)
+    assert stale_dds_shm(before) & {segment, mutex} == {segment, mutex}  # the participant is gone
