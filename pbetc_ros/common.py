@@ -185,14 +185,16 @@ def _request_stop(signum: int, frame: object) -> None:
     _STOP.set()
 
 
-def wait_until(executor: Executor, predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    """Spin until ``predicate()``; raise TimeoutError naming ``what`` (KeyboardInterrupt on SIGINT/SIGTERM)."""
+def wait_until(executor: Executor, predicate: Callable[[], bool], timeout: float, what: str,
+               seen: Callable[[], str] | None = None) -> None:
+    """Spin until ``predicate()``; raise TimeoutError naming ``what`` and, with ``seen``, what was seen by
+    then (KeyboardInterrupt on SIGINT/SIGTERM)."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if _STOP.is_set():
             raise KeyboardInterrupt
         if time.monotonic() > deadline:
-            raise TimeoutError(f"{what} not seen within {timeout:g} s")
+            raise TimeoutError(f"{what} not seen within {timeout:g} s" + (f" (seen: {seen()})" if seen else ""))
         executor.spin_once(timeout_sec=0.05)
 
 

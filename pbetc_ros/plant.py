@@ -146,6 +146,21 @@ class PlantNode(PbetcNode):
         return ready_peers(self.peer_statuses, self.peer_names, inputs=trigger_seen,
                            telemetry=telemetry_seen) >= self.peer_names
 
+    def peers_seen(self, profile_readers: int) -> str:
+        """What the start has seen of its peers: for the timeout's message, so that it says which one is missing."""
+        parts = [f"{self.profile_pub.get_subscription_count()} of {profile_readers} profile readers",
+                 f"{self.count_publishers(ms.BOUNDARY_INPUT.name)} input writers"]
+        for name in sorted(self.peer_names):
+            status = self.peer_statuses.get(name)
+            if status is None:
+                parts.append(f"{name}: no status")
+            else:
+                values = status["values"]
+                parts.append(f"{name}: " + ", ".join(f"{k}={values[k]}" for k in (
+                    "profile_publishers", "sensor_publishers", "input_publishers", "telemetry_publishers")
+                    if k in values))
+        return "; ".join(parts)
+
     def trigger_has_decided(self) -> bool:
         """Whether a trigger among the peers reports updates already (so it has a latched input)."""
         return any(s["values"].get("node") == "trigger" and s["values"].get("updates", 0) >= 1
@@ -160,7 +175,8 @@ class PlantNode(PbetcNode):
                    and (self.sensor is None or self.sensor.matched(len(self.peers))) and self.peers_ready(), timeout,
                    f"subscriptions of {', '.join(self.peers)} to {ms.PROFILE.name}"
                    f"{' (output feedback: the trigger to ' + ms.MEASUREMENT.name + ')' if self.sensor else ''} (and "
-                   f"of a monitor or recorder to the trigger's {ms.BOUNDARY_INPUT.name})")
+                   f"of a monitor or recorder to the trigger's {ms.BOUNDARY_INPUT.name})",
+                   lambda: self.peers_seen(profile_readers))
         if self.held.epoch == 0 and self.trigger_has_decided():
             # a restarted plant: the trigger's latched input is the one acting; take it before the first sample,
             # on which the trigger starts a new loop, so that it is not overtaken by that loop's U_0

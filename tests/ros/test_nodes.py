@@ -32,6 +32,20 @@ def test_bad_parameters_exit_nonzero_naming_the_condition(tmp_path, domain_id, n
     assert needle in out and "Traceback" not in out, out
 
 
+def test_a_plant_whose_peers_never_come_says_what_it_saw_of_each(tmp_path, domain_id):
+    """Alone in its domain, the plant gives up after loop.match_timeout with exit code 3, and its message says
+    how far each peer got (here: no reader, no status), so that a failed start names the peer that is missing."""
+    with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id) as graph:
+        proc = graph.start("plant", **{"loop.match_timeout": 1.0, "loop.wait_for": ["trigger", "monitor"]})
+        code = proc.proc.wait(60)
+        out = proc.output()
+    assert code == 3, out
+    assert "plant: error: subscriptions of trigger, monitor to pbetc/profile" in out, out
+    assert "(seen: 0 of 2 profile readers; 0 input writers; pbetc/monitor: no status; pbetc/trigger: no status)" \
+        in out, out
+    assert "Traceback" not in out, out
+
+
 @pytest.mark.parametrize("text", ["5962544178987911", "1e5", "0123", "true", "it's", "",
                                   '{"seed": 0, "links": ["a>b:delay=5ms"], "x": "it\'s"}'])
 def test_a_string_parameter_reaches_the_node_as_that_string(text):
