@@ -20,8 +20,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -209,7 +209,9 @@ class ClosedLoop:
         self.hooks = hooks or LoopHooks()
         self.codes: dict[str, int] = {}
 
-    def run(self) -> RunResult:
+    def run(self, interrupts: Interrupts | None = None) -> RunResult:
+        """Start, wait, tear down; with ``interrupts`` (no lab), signals after the run's end wait for its
+        teardown."""
         o = self.options
         params = o.node_params()
         lab = LabLoop(o.network, self.out, o.real_time_factor,
@@ -233,7 +235,11 @@ class ClosedLoop:
             teardown.callback(graph.note_shm_users, {watcher.pid})
             teardown.callback(self._stop, graph)
             wall_s = self._run(graph, watcher, lab)
+            if interrupts is not None:
+                interrupts.closing()
         finally:
+            if interrupts is not None:
+                interrupts.closing()  # (after an error: a signal in the moment before this line ends it too)
             # a second Ctrl-C (or a SIGTERM after it) is taken once everything is stopped and removed: raised
             # inside the teardown it would leave the nodes running and their files behind
             with signals_deferred():
@@ -365,36 +371,50 @@ def _caught_up(graph: Graph, watcher: Watcher, sent: int) -> bool:
 
 
 def run_graph(out: Path, params_file: str, options: LoopOptions, hooks: LoopHooks | None = None) -> RunResult:
-    """One closed loop over DDS (:class:`ClosedLoop`); see :class:`RunResult`. SIGTERM and SIGHUP of this
-    process end the run as Ctrl-C does (KeyboardInterrupt), so the nodes, which run in their own sessions,
-    are stopped on that exit path too."""
+    """One closed loop over DDS (:class:`ClosedLoop`); see :class:`RunResult`. SIGINT, SIGTERM and SIGHUP of
+    this process end the run (KeyboardInterrupt), so the nodes, which run in their own sessions, are stopped on
+    that exit path too; see :class:`Interrupts`."""
     if options.network is not None:  # the lab handles its signals itself (netlab.hosts)
         return ClosedLoop(out, params_file, options, hooks).run()
-    with _signals_interrupt():
-        return ClosedLoop(out, params_file, options, hooks).run()
+    with Interrupts() as interrupts:
+        return ClosedLoop(out, params_file, options, hooks).run(interrupts)
 
 
-@contextmanager
-def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM/SIGHUP raise KeyboardInterrupt inside; once the run is torn down the signal is delivered again
-    with its previous handler, so the process ends as that signal says (exit code -15 for the default)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got: list[int] = []
+class Interrupts:
+    """SIGINT, SIGTERM and SIGHUP while a run is up (main thread only). The first raises KeyboardInterrupt,
+    which ends the run and begins its teardown; later ones, and any after :meth:`closing`, are kept until the
+    block ends and then delivered to the handlers in place before: SIGTERM or SIGHUP first, so the process ends
+    as that signal says (exit code -15 for the default), else SIGINT (KeyboardInterrupt). So no signal can
+    cut the teardown short, not even one in the moment between the first and the teardown's own deferral
+    (:func:`pbetc_ros.launch.signals_deferred`), which left the nodes running."""
 
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        got.append(signum)
-        raise KeyboardInterrupt(f"signal {signum}")
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
-    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
+    def __init__(self) -> None:
+        self.got: list[int] = []
+        self._raised = False
+        self._previous: dict[int, Any] = {}
+
+    def closing(self) -> None:
+        """The run is over: signals from now on wait for the end of the block."""
+        self._raised = True
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.got.append(signum)
+        if not self._raised:
+            self._raised = True
+            raise KeyboardInterrupt(f"signal {signum}")
+
+    def __enter__(self) -> Interrupts:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
             signal.signal(sig, handler)
-        if got:
-            os.kill(os.getpid(), got[0])
+        if self.got:
+            os.kill(os.getpid(), next((s for s in self.got if s != signal.SIGINT), signal.SIGINT))
 
 
 def live_fields(watcher: Watcher, horizon: float, first: tuple[float, float]) -> dict[str, str | float]:
