@@ -407,7 +407,9 @@ class Interrupts:
 
     def __enter__(self) -> Interrupts:
         if threading.current_thread() is threading.main_thread():
-            self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+            # None: a handler not set from Python (rclpy's own), which could not be put back: left alone
+            self._previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS
+                              if signal.getsignal(sig) is not None}
         return self
 
     def __exit__(self, *exc: object) -> None:
