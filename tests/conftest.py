@@ -87,6 +87,31 @@ def no_shm_left():
     remove_stale_dds_shm(before, _SHM_PREFIXES, ignore_pids=frozenset({os.getpid()}))
 
 
+@pytest.fixture(autouse=True)
+def no_stale_dds_files_after_a_test():
+    """After each test, what it (or a test beside it) left in /dev/shm that no live process uses: Fast DDS
+    numbers its port files machine-wide, so a later test's participant would be given a killed node's port,
+    and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053; seen on CI as a monitor that
+    matched the profile and got no sample). Files in use, this process's included, are left, and so are the
+    fake files of tests/ros/test_shm_cleanup.py, which a test beside it may be looking at."""
+    try:
+        from pbetc_ros.launch import dds_shm_files, remove_stale_dds_shm
+    except ImportError:
+        yield
+        return
+    import re
+
+    def fake(name):  # tests/ros/test_shm_cleanup.py's own files: port numbers no participant can have
+        port = re.search(r"port(\d+)", name)
+        return port is not None and int(port.group(1)) > 65535
+
+    before = dds_shm_files(_SHM_PREFIXES)
+    yield
+    new = dds_shm_files(_SHM_PREFIXES) - before
+    if new:
+        remove_stale_dds_shm(before | {n for n in new if fake(n)}, _SHM_PREFIXES)
+
+
 @pytest.fixture(scope="session")
 def paper_config():
     return load_config(None)
