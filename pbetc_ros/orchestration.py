@@ -385,8 +385,8 @@ class Interrupts:
     which ends the run and begins its teardown; later ones, and any after :meth:`closing`, are kept until the
     block ends and then delivered to the handlers in place before: SIGTERM or SIGHUP first, so the process ends
     as that signal says (exit code -15 for the default), else SIGINT (KeyboardInterrupt). So no signal can
-    cut the teardown short, not even one in the moment between the first and the teardown's own deferral
-    (:func:`pbetc_ros.launch.signals_deferred`), which left the nodes running."""
+    cut the teardown short and leave the nodes running, not even one in the moment between the first and the
+    teardown's own deferral (:func:`pbetc_ros.launch.signals_deferred`)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 

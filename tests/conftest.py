@@ -91,9 +91,9 @@ def no_shm_left():
 def no_stale_dds_files_after_a_test():
     """After each test, what it (or a test beside it) left in /dev/shm that no live process uses: Fast DDS
     numbers its port files machine-wide, so a later test's participant would be given a killed node's port,
-    and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053; seen on CI as a monitor that
-    matched the profile and got no sample). Files in use, this process's included, are left, and so are the
-    fake files of tests/ros/test_shm_cleanup.py, which a test beside it may be looking at."""
+    and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053: matched, yet no sample arrives).
+    Files in use, this process's included, are left, and so are the fake files of
+    tests/ros/test_shm_cleanup.py, which a test beside it may be looking at."""
     try:
         from pbetc_ros.launch import dds_shm_files, remove_stale_dds_shm
     except ImportError:
