@@ -1,0 +1,256 @@
+#!/usr/bin/env python3
+"""Where the time of Table 1 (21 cells of 500 s, blocks engine) goes, and what compiling a part of it would buy.
+
+The warm table runs ``--repeat`` times in one process with timers around its parts (exclusive times):
+
+- ``evaluate``: the closed forms of the blocks (``BlockPlant.evaluate`` and ``evaluate_many``, the state
+  chain of guessed events ``blocks_chain.chain``);
+- ``integrate``: m by the integration rule (``PerformanceState._advance``) less its recurrence;
+- ``recurrence``: the first-order recurrence ``lyapunov.first_order`` (LAPACK ``dgttrs``) wherever it runs
+  (the integration of m, the state chain's modes);
+- ``decide``: the trigger's own work on a block (``EventTrigger.process`` less ``integrate``);
+- ``record``: traces and invariant checks (the simulator's recorder);
+- ``engine``: the rest (the engine's loop, guesses, design and set-up of each cell).
+
+For each part it prints the table's time if that part took no time at all: no compiled version of one
+part can bring the table below that bound.
+
+With ``numba`` importable (not a pbetc dependency: ``pip install numba`` into the venv to measure it),
+the recurrence is also run as a compiled loop in the same order of operations, alternating with the
+LAPACK one so both see the same load: the events must be the same in every cell (bit for bit), the
+table's median time is reported for both, and so is what ``import numba`` and loading the kernel from
+numba's on-disk cache cost a fresh process (``--repeat`` times, median), the price every CLI call,
+sweep worker and node would pay.
+
+Last line: ``parts table_s=<median> timed_s=<median with the timers> evaluate_s=... integrate_s=...
+recurrence_s=... decide_s=... record_s=... engine_s=... best_bound_s=<timed table less its largest part>
+[numba_table_s=... numba_start_s=...] differing_cells=<n> goal table_s<1: met|MISSED``.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import warnings
+from collections import defaultdict
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import importlib  # noqa: E402
+
+from pbetc_core import blocks, blocks_chain, blocks_engine, load_config, lyapunov, triggers  # noqa: E402
+from pbetc_core.paper import TABLE1_C  # noqa: E402
+from pbetc_core.report import run_cell  # noqa: E402
+
+GOAL_S = 1.0
+KERNEL = '''
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def uniform(E, x, y0):
+    """y_j = E y_{j-1} + x_j from y_{-1} = y0, in place: the operations of pbetc_core.lyapunov.first_order."""
+    x[0] += E * y0
+    for j in range(1, x.size):
+        x[j] += E * x[j - 1]
+    return x
+
+
+@numba.njit(cache=True)
+def varying(E, x, y0):
+    x[0] += E[0] * y0
+    for j in range(1, x.size):
+        x[j] += E[j] * x[j - 1]
+    return x
+'''
+
+
+class Timers:
+    """Exclusive time per part: a part's timer stops while a nested part runs."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = defaultdict(float)
+        self._stack: list[list[Any]] = []
+
+    def wrap(self, part: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(fn)
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            now = time.perf_counter()
+            if self._stack:
+                outer = self._stack[-1]
+                self.total[outer[0]] += now - outer[1]
+            self._stack.append([part, now])
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                end = time.perf_counter()
+                self.total[part] += end - self._stack.pop()[1]
+                if self._stack:
+                    self._stack[-1][1] = end
+        return timed
+
+
+def parts() -> list[tuple[Any, str, str]]:
+    """(owner, attribute, part) of every timed function (module or class attributes: every caller sees them)."""
+    found: list[tuple[Any, str, str]] = [
+        (blocks.BlockPlant, "evaluate", "evaluate"), (blocks.BlockPlant, "evaluate_many", "evaluate"),
+        (blocks_engine, "chain_of", "evaluate"), (lyapunov.PerformanceState, "_advance", "integrate"),
+        (lyapunov, "first_order", "recurrence"), (blocks_chain, "first_order", "recurrence")]
+    family = [triggers.EventTrigger]
+    for cls in family:
+        family += cls.__subclasses__()
+        if "process" in vars(cls):
+            found.append((cls, "process", "decide"))
+    recorder = importlib.import_module("pbetc_core.simulate")._Recorder  # the package exports simulate()
+    return found + [(recorder, "block", "record"), (recorder, "flush", "record")]
+
+
+@contextmanager
+def patched(replacements: list[tuple[Any, str, Any]]) -> Iterator[None]:
+    """Set each owner's attribute to its replacement inside the block."""
+    old = [(owner, name, vars(owner)[name]) for owner, name, _ in replacements]
+    try:
+        for owner, name, new in replacements:
+            setattr(owner, name, new)
+        yield
+    finally:
+        for owner, name, fn in old:
+            setattr(owner, name, fn)
+
+
+def run_table(cfg: Any, cells: list[tuple[str, float]], horizon: float) -> tuple[dict[Any, Any], float]:
+    t0 = time.perf_counter()
+    runs = {cell: run_cell(cfg, *cell, horizon=horizon, engine="blocks") for cell in cells}
+    return runs, time.perf_counter() - t0
+
+
+def load_kernel(directory: Path) -> Any:
+    """The compiled recurrence (numba's cache in ``directory``), or None without numba."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return None
+    (directory / "pbetc_bench_kernel.py").write_text(textwrap.dedent(KERNEL))
+    sys.path.insert(0, str(directory))
+    import pbetc_bench_kernel as kernel  # type: ignore[import-not-found]
+
+    return kernel
+
+
+def compiled_first_order(kernel: Any) -> Callable[..., np.ndarray]:
+    def first_order(E: Any, x: np.ndarray, y0: float) -> np.ndarray:
+        if np.ndim(E) == 0:
+            return kernel.uniform(float(E), x, float(y0))  # type: ignore[no-any-return]
+        return kernel.varying(np.ascontiguousarray(E, dtype=float), x, float(y0))  # type: ignore[no-any-return]
+    return first_order
+
+
+def start_cost(directory: Path, repeat: int) -> float:
+    """Median seconds a fresh interpreter spends on ``import numba`` and loading the cached kernel (and running it
+    once on three samples), over ``python -c pass``."""
+    load = ("import time; t = time.perf_counter(); import numpy as np; import pbetc_bench_kernel as k; "
+            "k.uniform(0.5, np.ones(3), 0.0); k.varying(np.ones(3), np.ones(3), 0.0); "
+            "print(time.perf_counter() - t)")
+    base = "import time; t = time.perf_counter(); import numpy as np; print(time.perf_counter() - t)"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(directory), os.environ.get("PYTHONPATH", "")]))
+    costs = []
+    for _ in range(repeat):
+        with_kernel = float(subprocess.run([sys.executable, "-c", load], env=env, check=True, capture_output=True,
+                                           text=True).stdout)
+        numpy_only = float(subprocess.run([sys.executable, "-c", base], env=env, check=True, capture_output=True,
+                                          text=True).stdout)
+        costs.append(with_kernel - numpy_only)
+    return statistics.median(costs)
+
+
+def same_events(a: dict[Any, Any], b: dict[Any, Any]) -> list[Any]:
+    return [cell for cell in a if not (np.array_equal(a[cell].event_times, b[cell].event_times)
+                                       and np.array_equal(a[cell].inputs, b[cell].inputs))]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--horizon", type=float, default=500.0)
+    ap.add_argument("--repeat", type=int, default=5, help="table runs (default 5, each way with numba); medians")
+    ap.add_argument("--no-numba", action="store_true", help="skip the compiled recurrence even if numba is there")
+    args = ap.parse_args()
+    warnings.simplefilter("ignore")  # the paper example's printed B and eta: one DesignWarning per cell
+    cfg = load_config(None)
+    cells = [(f, c) for f in ("cetc", "petc", "stc") for c in TABLE1_C]
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} before the runs, {os.cpu_count()} CPUs")
+    with tempfile.TemporaryDirectory(prefix="pbetc-numba-") as tmp:
+        kernel = None if args.no_numba else load_kernel(Path(tmp))
+        if kernel is None and not args.no_numba:
+            print("numba is not importable: the compiled recurrence is skipped (pip install numba to measure it)")
+        compiled = compiled_first_order(kernel) if kernel is not None else None
+        reference, _ = run_table(cfg, cells, args.horizon)  # warm-up: the block plants' tables, numba's compile
+        if compiled is not None:
+            with patched([(lyapunov, "first_order", compiled), (blocks_chain, "first_order", compiled)]):
+                run_table(cfg, cells, args.horizon)
+        timers = Timers()
+        timed = [(owner, name, timers.wrap(part, vars(owner)[name])) for owner, name, part in parts()]
+        swap = [(lyapunov, "first_order", compiled), (blocks_chain, "first_order", compiled)] if compiled else []
+        plain_s: list[float] = []
+        tables: list[float] = []
+        numba_s: list[float] = []
+        shares: list[dict[str, float]] = []
+        differ: set[Any] = set()
+        for rep in range(args.repeat):  # the variants alternate, so that all see the same load
+            _, w = run_table(cfg, cells, args.horizon)
+            plain_s.append(w)
+            timers.total.clear()
+            with patched(timed):
+                runs, wt = run_table(cfg, cells, args.horizon)
+            tables.append(wt)
+            shares.append(dict(timers.total))
+            differ.update(same_events(runs, reference))
+            line = f"run {rep + 1}/{args.repeat}: {w:.3f} s, with the timers {wt:.3f} s"
+            if swap:
+                with patched(swap):
+                    runs, wn = run_table(cfg, cells, args.horizon)
+                numba_s.append(wn)
+                differ.update(same_events(runs, reference))
+                line += f", with the compiled recurrence {wn:.3f} s"
+            print(line, flush=True)
+        numba_start = start_cost(Path(tmp), args.repeat) if compiled is not None else None
+
+    table_s, timed_s = statistics.median(plain_s), statistics.median(tables)
+    names = ["evaluate", "integrate", "recurrence", "decide", "record"]
+    med = {k: statistics.median(p.get(k, 0.0) for p in shares) for k in names}
+    med["engine"] = timed_s - sum(med.values())
+    print(f"table: median {table_s:.3f} s over {args.repeat} runs, {timed_s:.3f} s with the timers, whose parts "
+          f"(their own cost included: the bounds are generous) are")
+    for k in [*names, "engine"]:
+        print(f"  {k:10s} {med[k]:6.3f} s ({100 * med[k] / timed_s:4.1f} %): without it the table would take "
+              f"{timed_s - med[k]:.3f} s")
+    largest = max(med, key=lambda k: med[k])
+    bound = timed_s - med[largest]
+    line = (f"parts table_s={table_s:.3f} timed_s={timed_s:.3f} "
+            + " ".join(f"{k}_s={med[k]:.3f}" for k in [*names, "engine"]) + f" best_bound_s={bound:.3f}")
+    if numba_s:
+        p, n = statistics.median(plain_s), statistics.median(numba_s)
+        print(f"compiled recurrence: table {n:.3f} s against {p:.3f} s (median of {args.repeat}, alternating), "
+              f"saves {p - n:.3f} s; a fresh process pays {numba_start:.3f} s to import numba and load the kernel")
+        line += f" numba_table_s={n:.3f} numba_start_s={numba_start:.3f}"
+    if differ:
+        print(f"DIFFERENT EVENTS in {sorted(differ)}")
+    verdict = ("met" if table_s < GOAL_S else "MISSED") if args.horizon == 500 else "n/a (the goal is at 500 s)"
+    line += f" differing_cells={len(differ)} goal table_s<{GOAL_S:g}: {verdict}"
+    print(line)
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
