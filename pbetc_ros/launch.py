@@ -226,11 +226,13 @@ def orphan_port_mutexes(before: set[str]) -> set[str]:
 
 
 def with_port_companions(names: set[str]) -> set[str]:
-    """``names`` and, for each port segment ``fastrtps_port<N>`` among them, its lock ``fastrtps_port<N>_el`` and
-    its semaphore ``sem.fastrtps_port<N>_mutex``: a participant maps those only while it opens the port, so a
-    look at its mappings can miss them while the segment is there."""
-    ports = {n for n in names if n.startswith("fastrtps_port") and n.removeprefix("fastrtps_port").isdigit()}
-    return names | {f"{n}_el" for n in ports} | {f"sem.{n}_mutex" for n in ports}
+    """``names`` and, for each segment ``fastrtps_<x>`` among them, its lock ``fastrtps_<x>_el`` (and for a port
+    segment ``fastrtps_port<N>`` its semaphore ``sem.fastrtps_port<N>_mutex``): a participant maps or opens
+    those only at times (a port's while it opens the port), so a look at its files can miss them while the
+    segment is there."""
+    segments = {n for n in names if n.startswith("fastrtps_") and not n.endswith("_el")}
+    ports = {n for n in segments if n.removeprefix("fastrtps_port").isdigit()}
+    return names | {f"{n}_el" for n in segments} | {f"sem.{n}_mutex" for n in ports}
 
 
 def _process_tree(roots: set[int]) -> set[int]:
@@ -313,7 +315,9 @@ class Graph:
         self.nodes: dict[str, NodeProcess] = {}
         self.placement = placement
         self._shm_before = dds_shm_files()
-        self._shm_used: set[str] = set()  # files the nodes had mapped when the graph stopped
+        self._shm_used: set[str] = set()  # files the nodes were seen to map or hold open
+        self._sampling = threading.Event()  # set: the sampler of the nodes' files is to stop
+        self._sampler: threading.Thread | None = None
 
     def start(self, kind: str, name: str | None = None, label: str | None = None, **params: Any) -> NodeProcess:
         """Start ``pbetc_ros.<kind>`` in the graph's namespace; ``name`` renames the node (and its status),
@@ -327,7 +331,21 @@ class Graph:
             node = NodeProcess(kind, self.out, env, self.params_file, {**self.params, **params}, name,
                                self.namespace, label, wrap)
             self.nodes[node.name] = node
+        if self._sampler is None and self.placement is None:
+            self._sampler = threading.Thread(target=self._sample_shm, name="pbetc-shm-sampler", daemon=True)
+            self._sampler.start()
         return node
+
+    SHM_SAMPLE_S = 0.5
+    """How often the graph notes the /dev/shm files its live nodes map or hold open."""
+
+    def _sample_shm(self) -> None:
+        """Note the live nodes' files every SHM_SAMPLE_S until the graph stops: a node killed by a signal cannot
+        say which files are its own, and only files a node of the graph was seen using are removed."""
+        while not self._sampling.wait(self.SHM_SAMPLE_S):
+            live = {n.proc.pid for n in list(self.nodes.values()) if n.alive()}
+            if live:
+                self._shm_used |= shm_files_of(live)
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
         """Stop every node (last started first); SIGINT, SIGTERM and SIGHUP meanwhile are delivered afterwards."""
@@ -343,6 +361,9 @@ class Graph:
                     stop_from(i + 1)
 
         with signals_deferred():  # a second Ctrl-C is taken once every node is stopped and its files removed
+            self._sampling.set()
+            if self._sampler is not None:
+                self._sampler.join()
             live = {n.proc.pid for n in self.nodes.values() if n.alive()}
             if live:
                 self.note_shm_users(live)
@@ -358,17 +379,17 @@ class Graph:
         self._shm_used |= shm_files_of(_process_tree(pids))
 
     def remove_stale_shm(self) -> list[str]:
-        """Remove what Fast DDS left in /dev/shm since the graph started: every unused file of ours if a node
-        died by a signal (it leaves its own), else the files the nodes used that no live process uses any more
-        (a port segment can outlive a clean exit when its last user goes) and orphaned port semaphores (see
-        :func:`orphan_port_mutexes`). Call it again after closing a participant of this process. Placed nodes
-        (a lab's hosts) have their own /dev/shm, which goes with the lab: none of their files is here."""
-        if self.placement is None and any(n.proc.returncode is not None and n.proc.returncode < 0
-                                          for n in self.nodes.values()):
-            return remove_stale_dds_shm(self._shm_before)
+        """Remove what the graph's nodes left in /dev/shm: the files created since the graph started that one of
+        them was seen to map or hold open (:meth:`note_shm_users`, and every SHM_SAMPLE_S while they run) and
+        no live process uses any more, with each such port's lock and semaphore. A node killed by a signal
+        leaves its own; a clean exit can leave a port segment whose last user goes after it, or a port's
+        semaphore (see :func:`orphan_port_mutexes`). Files of other processes are left alone, even unused
+        ones. Call it again after closing a participant of this process. Placed nodes (a lab's hosts) have
+        their own /dev/shm, which goes with the lab: none of their files is here."""
+        ours = with_port_companions(self._shm_used)
         # the graph's own files first: a port segment removed here turns its semaphore into an orphan
-        removed = _unlink(stale_dds_shm(self._shm_before) & with_port_companions(self._shm_used))
-        return removed + _unlink(orphan_port_mutexes(self._shm_before))
+        removed = _unlink(stale_dds_shm(self._shm_before) & ours)
+        return removed + _unlink(orphan_port_mutexes(self._shm_before) & ours)
 
     def __enter__(self) -> Graph:
         return self

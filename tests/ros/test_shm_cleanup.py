@@ -92,3 +92,42 @@ def test_a_port_semaphore_is_in_use_while_its_port_segment_is(shm_names):
     finally:
         os.close(fd)
     assert stale_dds_shm(before) & {segment, mutex} == {segment, mutex}  # the participant is gone
+
+
+def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_names, tmp_path, domain_id):
+    """A node killed by a signal cannot say which files are its own: the graph removes those it saw the node
+    use (sampled as it ran), and leaves an unused file of another process created meanwhile."""
+    import signal
+    import time
+
+    from pbetc_ros.launch import Graph, shm_files_of, stale_dds_shm
+
+    before = dds_shm_files()
+    graph = Graph(tmp_path, domain_id=domain_id)
+    try:
+        node = graph.start("monitor")
+        deadline = time.monotonic() + 30
+        own: set[str] = set()
+        def segment_of_its_own(names):  # the participant's segment fastrtps_<hex> comes after its first port's
+            return any(not n.startswith("fastrtps_port") and not n.endswith("_el") for n in names)
+
+        while not segment_of_its_own(own) or not own <= graph._shm_used:  # up, and seen by the graph's sampler
+            assert node.alive(), node.output()
+            assert time.monotonic() < deadline, f"the graph never noted the monitor's files {sorted(own)}"
+            own = shm_files_of({node.proc.pid}) & (dds_shm_files() - before)
+            time.sleep(0.05)
+        other = {shm_names("fastrtps_port99908"), shm_names("sem.fastrtps_port99908_mutex")}
+        assert other <= stale_dds_shm(before)  # unused, and new since the graph started
+        node.proc.send_signal(signal.SIGKILL)
+        node.proc.wait(10)
+        assert stale_dds_shm(before) - other, "the killed monitor left nothing: nothing to test"
+    finally:
+        codes = graph.stop()
+    assert codes == {"monitor": -signal.SIGKILL}
+    present = dds_shm_files()
+    left = stale_dds_shm(before) - other
+    # a lock fastrtps_<x>_el without its segment: Fast DDS's liveness check of a segment opens its lock file,
+    # creating it if it is gone (RobustExclusiveLock::is_locked), so one can come back after the clean-up
+    relock = {n for n in left if n.endswith("_el") and n.removesuffix("_el") not in present}
+    assert left - relock == set(), (sorted(own), sorted(graph._shm_used))
+    assert other <= stale_dds_shm(before)
