@@ -38,8 +38,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     demo = _ros_module("demo")
     try:
         return int(demo.demo(args))
-    except (RuntimeError, TimeoutError) as exc:  # a node that did not start or finish: one line
+    except (RuntimeError, TimeoutError) as exc:  # a node that did not start or finish: one line, and where to look
         print(f"pbetc: error: {exc}", file=sys.stderr)
+        for note in getattr(exc, "__notes__", ()):
+            print(f"pbetc: {note}", file=sys.stderr)
         return 1
 
 

@@ -125,12 +125,20 @@ def demo(args: argparse.Namespace) -> int:
                           profile_every=args.profile_every,
                           viz={"viz.port": args.foxglove_port} if args.foxglove else None, network=network,
                           placement=overrides, authenticate=not getattr(args, "unauthenticated", False))
-    run = run_graph(out, params_file, options,
-                    LoopHooks(live=lambda f, fields: progress(strategy.name, f, **fields), on_viz_ready=_announce_viz))
-    progress.done()
-    summary = summarize(run, args.horizon)
-    if args.compare_regular and strategy.performance:
-        _compare_regular(summary, strategy.regular().name, out, params_file, options, progress)
+    try:
+        run = run_graph(out, params_file, options,
+                        LoopHooks(live=lambda f, fields: progress(strategy.name, f, **fields),
+                                  on_viz_ready=_announce_viz))
+        progress.done()
+        summary = summarize(run, args.horizon)
+        if args.compare_regular and strategy.performance:
+            _compare_regular(summary, strategy.regular().name, out, params_file, options, progress)
+    except (RuntimeError, TimeoutError) as exc:  # a node that did not start or finish: where to look
+        progress.done()
+        add_note = getattr(exc, "add_note", None)  # Python 3.11+
+        if add_note is not None:
+            add_note(f"the nodes' logs and summaries are in {out}")
+        raise
     summary["out_dir"] = str(out)
     write_json(out / "summary.json", summary)
     if args.json:

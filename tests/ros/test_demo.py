@@ -53,6 +53,24 @@ def test_demo_refuses_bad_arguments_before_starting_anything(tmp_path, capsys):
     assert not list((tmp_path / "o").glob("*.log"))  # no node was started
 
 
+def test_a_demo_whose_plant_gives_up_says_why_and_where_the_logs_are(tmp_path, domain_id):
+    """A plant that gives up waiting for its peers (loop.match_timeout) ends the demo with one error line that
+    names it, then where the nodes' logs are: the run's folder, a temporary one unless --out says otherwise."""
+    from pbetc_ros import PAPER_EXAMPLE_YAML
+
+    params = tmp_path / "params.yaml"
+    params.write_text(PAPER_EXAMPLE_YAML.read_text() + "    loop: {match_timeout: 0.001}\n")
+    out = tmp_path / "out"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = subprocess.run([sys.executable, "-m", "pbetc_core.cli", "demo", "--config", str(params), "--horizon", "1",
+                           "--out", str(out), "--quiet"], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stdout + proc.stderr
+    assert proc.stderr.count("pbetc: error:") == 1
+    assert "plant exited with code 3" in proc.stderr, proc.stderr
+    assert f"pbetc: the nodes' logs and summaries are in {out}" in proc.stderr.splitlines(), proc.stderr
+    assert "not seen within 0.001 s" in (out / "plant.log").read_text()
+
+
 def test_a_node_that_dies_is_reported_as_crashed_not_as_zeros(tmp_path, domain_id):
     """SIGKILL of the monitor mid-run: the loop finishes, the summary names the crash, its exit code
     and log, and the monitor's figures are n/a (null), never zeros."""
