@@ -97,6 +97,14 @@ def test_killing_a_dask_worker_mid_sweep_still_completes_every_cell(tmp_path, cl
     assert (df["finished_at"] > killed_at).any()  # the lost batch was computed again after the kill
 
 
+def _address_in(scheduler_file):
+    """The scheduler's address from its file, or None while the file is missing or not yet whole."""
+    try:
+        return json.loads(scheduler_file.read_text())["address"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 @pytest.fixture
 def hand_started_cluster(tmp_path):
     """``dask scheduler`` and two ``dask worker`` processes started from the command line, as on two machines
@@ -117,11 +125,10 @@ def hand_started_cluster(tmp_path):
         scheduler = start("scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                           "--scheduler-file", str(scheduler_file))
         deadline = time.monotonic() + 60
-        while not scheduler_file.exists():
+        while (address := _address_in(scheduler_file)) is None:  # the file appears before its content is written
             assert scheduler.poll() is None, f"dask scheduler exited: {scheduler.stderr.read().decode()}"
             assert time.monotonic() < deadline, "dask scheduler wrote no scheduler file within 60 s"
             time.sleep(0.05)
-        address = json.loads(scheduler_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         for _ in range(2):  # one per "machine", each with one single-threaded worker process
             start("worker", address, "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
