@@ -135,9 +135,9 @@ def demo(args: argparse.Namespace) -> int:
             _compare_regular(summary, strategy.regular().name, out, params_file, options, progress)
     except (RuntimeError, TimeoutError) as exc:  # a node that did not start or finish: where to look
         progress.done()
-        add_note = getattr(exc, "add_note", None)  # Python 3.11+
-        if add_note is not None:
-            add_note(f"the nodes' logs and summaries are in {out}")
+        # the exception's notes (what add_note keeps from Python 3.11 on; the attribute works on 3.10 too)
+        exc.__notes__ = [*getattr(exc, "__notes__", []),  # type: ignore[union-attr]  # (typeshed: 3.11 only)
+                         f"the nodes' logs and summaries are in {out}"]
         raise
     summary["out_dir"] = str(out)
     write_json(out / "summary.json", summary)

@@ -253,11 +253,16 @@ def _process_tree(roots: set[int]) -> set[int]:
     return out
 
 
-def shm_files_of(pids: set[int]) -> set[str]:
-    """The files of the machine's /dev/shm that the processes ``pids`` have mapped or open now (not those of
-    a lab host's own /dev/shm, whatever their names)."""
+def shm_ids_of(pids: set[int]) -> dict[str, FileId]:
+    """The files of the machine's /dev/shm that the processes ``pids`` have mapped or open now, with their
+    identities (not those of a lab host's own /dev/shm, whatever their names)."""
     used = _ids_of(pids)
-    return {n for n, i in _shm_ids(dds_shm_files(("",))).items() if i in used}
+    return {n: i for n, i in _shm_ids(dds_shm_files(("",))).items() if i in used}
+
+
+def shm_files_of(pids: set[int]) -> set[str]:
+    """The names of :func:`shm_ids_of`."""
+    return set(shm_ids_of(pids))
 
 
 def _unlink(names: set[str]) -> list[str]:
@@ -315,7 +320,8 @@ class Graph:
         self.nodes: dict[str, NodeProcess] = {}
         self.placement = placement
         self._shm_before = dds_shm_files()
-        self._shm_used: set[str] = set()  # files the nodes were seen to map or hold open
+        self._shm_seen: dict[FileId, str] = {}  # files the nodes were seen to map or hold open, by identity
+        self._shm_lock = threading.Lock()
         self._sampling = threading.Event()  # set: the sampler of the nodes' files is to stop
         self._sampler: threading.Thread | None = None
 
@@ -331,21 +337,33 @@ class Graph:
             node = NodeProcess(kind, self.out, env, self.params_file, {**self.params, **params}, name,
                                self.namespace, label, wrap)
             self.nodes[node.name] = node
-        if self._sampler is None and self.placement is None:
-            self._sampler = threading.Thread(target=self._sample_shm, name="pbetc-shm-sampler", daemon=True)
+        if self.placement is None and (self._sampler is None or not self._sampler.is_alive()):
+            self._sampling = threading.Event()  # (a node started after a stop: sampled again)
+            self._sampler = threading.Thread(target=self._sample_shm, args=(self._sampling,),
+                                             name="pbetc-shm-sampler", daemon=True)
             self._sampler.start()
         return node
 
     SHM_SAMPLE_S = 0.5
     """How often the graph notes the /dev/shm files its live nodes map or hold open."""
 
-    def _sample_shm(self) -> None:
-        """Note the live nodes' files every SHM_SAMPLE_S until the graph stops: a node killed by a signal cannot
-        say which files are its own, and only files a node of the graph was seen using are removed."""
-        while not self._sampling.wait(self.SHM_SAMPLE_S):
+    def _sample_shm(self, done: threading.Event) -> None:
+        """Note the live nodes' files every SHM_SAMPLE_S until ``done``: a node killed by a signal cannot say
+        which files are its own, and only files a node of the graph was seen using are removed."""
+        while not done.wait(self.SHM_SAMPLE_S):
             live = {n.proc.pid for n in list(self.nodes.values()) if n.alive()}
             if live:
-                self._shm_used |= shm_files_of(live)
+                self._note_shm(shm_ids_of(live))
+
+    def _note_shm(self, found: dict[str, FileId]) -> None:
+        with self._shm_lock:
+            self._shm_seen.update((i, n) for n, i in found.items())
+
+    def shm_seen(self) -> set[str]:
+        """The names of the /dev/shm files the graph's nodes (and the processes given to :meth:`note_shm_users`)
+        were seen to map or hold open."""
+        with self._shm_lock:
+            return set(self._shm_seen.values())
 
     def stop(self, timeout: float = 5.0) -> dict[str, int]:
         """Stop every node (last started first); SIGINT, SIGTERM and SIGHUP meanwhile are delivered afterwards."""
@@ -376,20 +394,28 @@ class Graph:
     def note_shm_users(self, pids: set[int]) -> None:
         """Count the /dev/shm files of ``pids`` (and their children) as the graph's, for :meth:`remove_stale_shm`:
         a participant beside the nodes (a status watcher, the lab's relay) leaves its port's lock file too."""
-        self._shm_used |= shm_files_of(_process_tree(pids))
+        self._note_shm(shm_ids_of(_process_tree(pids)))
 
     def remove_stale_shm(self) -> list[str]:
         """Remove what the graph's nodes left in /dev/shm: the files created since the graph started that one of
-        them was seen to map or hold open (:meth:`note_shm_users`, and every SHM_SAMPLE_S while they run) and
-        no live process uses any more, with each such port's lock and semaphore. A node killed by a signal
-        leaves its own; a clean exit can leave a port segment whose last user goes after it, or a port's
-        semaphore (see :func:`orphan_port_mutexes`). Files of other processes are left alone, even unused
-        ones. Call it again after closing a participant of this process. Placed nodes (a lab's hosts) have
-        their own /dev/shm, which goes with the lab: none of their files is here."""
-        ours = with_port_companions(self._shm_used)
+        them was seen to map or hold open (:meth:`note_shm_users`, and every SHM_SAMPLE_S while they run; the
+        same file, by device and inode) and no live process uses any more, with each such segment's lock and
+        port semaphore. A node killed by a signal leaves its own; a clean exit can leave a port segment whose
+        last user goes after it, or a port's semaphore (see :func:`orphan_port_mutexes`). Files of other
+        processes are left alone, even unused ones. Call it again after closing a participant of this
+        process. Placed nodes (a lab's hosts) have their own /dev/shm, which goes with the lab: none of their
+        files is here."""
+        with self._shm_lock:
+            seen = dict(self._shm_seen)
+        stale = stale_dds_shm(self._shm_before)
+        now = _shm_ids(stale | set(seen.values()))
+        # by identity: a name Fast DDS gave one of the nodes' files can name another job's file by now
+        ours = {n for n in stale if now.get(n) in seen}
+        # a lock or semaphore goes with a file seen that is gone or is still the one seen
+        companions = with_port_companions({n for i, n in seen.items() if now.get(n, i) == i})
         # the graph's own files first: a port segment removed here turns its semaphore into an orphan
-        removed = _unlink(stale_dds_shm(self._shm_before) & ours)
-        return removed + _unlink(orphan_port_mutexes(self._shm_before) & ours)
+        removed = _unlink(ours | (stale & companions))
+        return removed + _unlink(orphan_port_mutexes(self._shm_before) & companions)
 
     def __enter__(self) -> Graph:
         return self

@@ -12,19 +12,21 @@ The warm table runs ``--repeat`` times in one process with timers around its par
 - ``record``: traces and invariant checks (the simulator's recorder);
 - ``engine``: the rest (the engine's loop, guesses, design and set-up of each cell).
 
-For each part it prints the table's time if that part took no time at all: no compiled version of one
-part can bring the table below that bound.
+The untimed table alternates with the timed one (in turn first and last). For each part it prints its
+share of the timed table and the untimed table's time without that share: no compiled version of one
+part can bring the table below that bound (the timers' own cost is in the shares, so the bounds lean low).
 
 With ``numba`` importable (not a pbetc dependency: ``pip install numba`` into the venv to measure it),
 the recurrence is also run as a compiled loop in the same order of operations, alternating with the
-LAPACK one so both see the same load: the events must be the same in every cell (bit for bit), the
-table's median time is reported for both, and so is what ``import numba`` and loading the kernel from
-numba's on-disk cache cost a fresh process (``--repeat`` times, median), the price every CLI call,
-sweep worker and node would pay.
+LAPACK one so both see the same load: the events must be the same in every cell (bit for bit). The
+table's median time is reported for both, with the median of the runs' differences (flagged when it
+exceeds what the recurrence itself took: the machine's speed drifted), and so is what ``import numba``
+and loading the kernel from numba's on-disk cache cost a fresh process (``--repeat`` times, median), the
+price every CLI call, sweep worker and node would pay.
 
 Last line: ``parts table_s=<median> timed_s=<median with the timers> evaluate_s=... integrate_s=...
-recurrence_s=... decide_s=... record_s=... engine_s=... best_bound_s=<timed table less its largest part>
-[numba_table_s=... numba_start_s=...] differing_cells=<n> goal table_s<1: met|MISSED``.
+recurrence_s=... decide_s=... record_s=... engine_s=... best_bound_s=<the table without its largest part>
+[numba_table_s=... numba_saves_s=... numba_start_s=...] differing_cells=<n> goal table_s<1: met|MISSED``.
 """
 from __future__ import annotations
 
@@ -159,7 +161,7 @@ def compiled_first_order(kernel: Any) -> Callable[..., np.ndarray]:
 
 def start_cost(directory: Path, repeat: int) -> float:
     """Median seconds a fresh interpreter spends on ``import numba`` and loading the cached kernel (and running it
-    once on three samples), over ``python -c pass``."""
+    once on three samples), over one that imports numpy alone."""
     load = ("import time; t = time.perf_counter(); import numpy as np; import pbetc_bench_kernel as k; "
             "k.uniform(0.5, np.ones(3), 0.0); k.varying(np.ones(3), np.ones(3), 0.0); "
             "print(time.perf_counter() - t)")
@@ -207,22 +209,23 @@ def main() -> int:
         numba_s: list[float] = []
         shares: list[dict[str, float]] = []
         differ: set[Any] = set()
-        for rep in range(args.repeat):  # the variants alternate, so that all see the same load
-            _, w = run_table(cfg, cells, args.horizon)
-            plain_s.append(w)
-            timers.total.clear()
-            with patched(timed):
-                runs, wt = run_table(cfg, cells, args.horizon)
-            tables.append(wt)
-            shares.append(dict(timers.total))
-            differ.update(same_events(runs, reference))
-            line = f"run {rep + 1}/{args.repeat}: {w:.3f} s, with the timers {wt:.3f} s"
-            if swap:
-                with patched(swap):
-                    runs, wn = run_table(cfg, cells, args.horizon)
-                numba_s.append(wn)
+        for rep in range(args.repeat):  # the variants alternate, in turn first and last, so that all see the same load
+            timings: dict[str, float] = {}
+            for variant in (["plain", "timed", "numba"] if rep % 2 == 0 else ["numba", "timed", "plain"]):
+                if variant == "numba" and not swap:
+                    continue
+                with patched({"plain": [], "timed": timed, "numba": swap}[variant]):
+                    timers.total.clear()
+                    runs, timings[variant] = run_table(cfg, cells, args.horizon)
+                if variant == "timed":
+                    shares.append(dict(timers.total))
                 differ.update(same_events(runs, reference))
-                line += f", with the compiled recurrence {wn:.3f} s"
+            plain_s.append(timings["plain"])
+            tables.append(timings["timed"])
+            line = f"run {rep + 1}/{args.repeat}: {timings['plain']:.3f} s, with the timers {timings['timed']:.3f} s"
+            if "numba" in timings:
+                numba_s.append(timings["numba"])
+                line += f", with the compiled recurrence {timings['numba']:.3f} s"
             print(line, flush=True)
         numba_start = start_cost(Path(tmp), args.repeat) if compiled is not None else None
 
@@ -230,20 +233,25 @@ def main() -> int:
     names = ["evaluate", "integrate", "recurrence", "decide", "record"]
     med = {k: statistics.median(p.get(k, 0.0) for p in shares) for k in names}
     med["engine"] = timed_s - sum(med.values())
-    print(f"table: median {table_s:.3f} s over {args.repeat} runs, {timed_s:.3f} s with the timers, whose parts "
-          f"(their own cost included: the bounds are generous) are")
+    share = {k: v / timed_s for k, v in med.items()}
+    print(f"table: median {table_s:.3f} s over {args.repeat} runs, {timed_s:.3f} s with the timers; the parts of the "
+          f"timed runs (timers included) and the table without each, at the untimed table's time:")
     for k in [*names, "engine"]:
-        print(f"  {k:10s} {med[k]:6.3f} s ({100 * med[k] / timed_s:4.1f} %): without it the table would take "
-              f"{timed_s - med[k]:.3f} s")
-    largest = max(med, key=lambda k: med[k])
-    bound = timed_s - med[largest]
+        print(f"  {k:10s} {med[k]:6.3f} s ({100 * share[k]:4.1f} %): without it the table would take "
+              f"{table_s * (1 - share[k]):.3f} s")
+    largest = max(share, key=lambda k: share[k])
+    bound = table_s * (1 - share[largest])
     line = (f"parts table_s={table_s:.3f} timed_s={timed_s:.3f} "
             + " ".join(f"{k}_s={med[k]:.3f}" for k in [*names, "engine"]) + f" best_bound_s={bound:.3f}")
     if numba_s:
-        p, n = statistics.median(plain_s), statistics.median(numba_s)
-        print(f"compiled recurrence: table {n:.3f} s against {p:.3f} s (median of {args.repeat}, alternating), "
-              f"saves {p - n:.3f} s; a fresh process pays {numba_start:.3f} s to import numba and load the kernel")
-        line += f" numba_table_s={n:.3f} numba_start_s={numba_start:.3f}"
+        saved = statistics.median(p - n for p, n in zip(plain_s, numba_s, strict=True))  # run by run
+        n = statistics.median(numba_s)
+        print(f"compiled recurrence: table {n:.3f} s against {table_s:.3f} s (medians of {args.repeat}, alternating); "
+              f"it saves {saved:.3f} s a table (median of the runs' differences); a fresh process pays "
+              f"{numba_start:.3f} s to import numba and load the kernel")
+        if saved > med["recurrence"]:
+            print(f"  (more than the recurrence's own {med['recurrence']:.3f} s: the machine's speed drifted)")
+        line += f" numba_table_s={n:.3f} numba_saves_s={saved:.3f} numba_start_s={numba_start:.3f}"
     if differ:
         print(f"DIFFERENT EVENTS in {sorted(differ)}")
     verdict = ("met" if table_s < GOAL_S else "MISSED") if args.horizon == 500 else "n/a (the goal is at 500 s)"

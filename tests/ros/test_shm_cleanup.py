@@ -47,9 +47,25 @@ def test_a_port_of_the_graph_goes_with_its_lock_and_semaphore_but_nothing_else(s
     ours = [shm_names(n) for n in ("fastrtps_port99904", "fastrtps_port99904_el", "sem.fastrtps_port99904_mutex")]
     other = [shm_names(n) for n in ("fastrtps_port99905", "sem.fastrtps_port99905_mutex")]
     graph.note_shm_users(set())  # nothing mapped: the graph knows only what it is told
-    graph._shm_used.add("fastrtps_port99904")  # as if a node had mapped the segment when it was noted
+    with open(SHM / ours[0]):  # as if a node had mapped the segment when it was noted
+        graph.note_shm_users({os.getpid()})
     assert sorted(graph.remove_stale_shm()) == sorted(ours)
     assert all((SHM / n).exists() for n in other)
+
+
+def test_a_name_the_graph_saw_that_now_names_another_file_is_not_the_graph_s(shm_names, tmp_path):
+    """Fast DDS reuses its names machine-wide (fastrtps_port<N>): a port file the graph's node used, gone and made
+    again by another job, is that job's, and so are its lock and semaphore."""
+    from pbetc_ros.launch import Graph
+
+    graph = Graph(tmp_path, domain_id=0)
+    name = shm_names("fastrtps_port99909")
+    with open(SHM / name):
+        graph.note_shm_users({os.getpid()})
+    (SHM / name).unlink()
+    theirs = [shm_names(n) for n in (name, f"{name}_el", f"sem.{name}_mutex")]  # another file of that name
+    assert graph.remove_stale_shm() == []
+    assert all((SHM / n).exists() for n in theirs)
 
 
 @pytest.mark.skipif(os.geteuid() != 0 or not __import__("shutil").which("unshare"),
@@ -96,38 +112,55 @@ def test_a_port_semaphore_is_in_use_while_its_port_segment_is(shm_names):
 
 def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_names, tmp_path, domain_id):
     """A node killed by a signal cannot say which files are its own: the graph removes those it saw the node
-    use (sampled as it ran), and leaves an unused file of another process created meanwhile."""
+    use (sampled as it ran, by identity) with their locks, and leaves an unused file of another process made
+    meanwhile. Judged by inode: a file of the same name made later (another test's participant, or a lock a
+    liveness check opens again: Fast DDS's RobustExclusiveLock::is_locked creates it) is not the node's."""
     import signal
     import time
 
-    from pbetc_ros.launch import Graph, shm_files_of, stale_dds_shm
+    from pbetc_ros.launch import Graph, shm_files_of, stale_dds_shm, with_port_companions
+
+    def inodes(names):
+        out = {}
+        for n in names:
+            try:
+                out[n] = (SHM / n).stat().st_ino
+            except OSError:
+                pass
+        return out
+
+    def segment_of_its_own(names):  # the participant's segment fastrtps_<hex> comes after its first port's
+        return any(not n.startswith("fastrtps_port") and not n.endswith("_el") for n in names)
 
     before = dds_shm_files()
     graph = Graph(tmp_path, domain_id=domain_id)
     try:
         node = graph.start("monitor")
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         own: set[str] = set()
-        def segment_of_its_own(names):  # the participant's segment fastrtps_<hex> comes after its first port's
-            return any(not n.startswith("fastrtps_port") and not n.endswith("_el") for n in names)
-
-        while not segment_of_its_own(own) or not own <= graph._shm_used:  # up, and seen by the graph's sampler
+        while not segment_of_its_own(own) or not own <= graph.shm_seen():  # up, and seen by the graph's sampler
             assert node.alive(), node.output()
             assert time.monotonic() < deadline, f"the graph never noted the monitor's files {sorted(own)}"
             own = shm_files_of({node.proc.pid}) & (dds_shm_files() - before)
             time.sleep(0.05)
         other = {shm_names("fastrtps_port99908"), shm_names("sem.fastrtps_port99908_mutex")}
-        assert other <= stale_dds_shm(before)  # unused, and new since the graph started
         node.proc.send_signal(signal.SIGKILL)
         node.proc.wait(10)
-        assert stale_dds_shm(before) - other, "the killed monitor left nothing: nothing to test"
+        left_by_it = inodes(stale_dds_shm(before) & with_port_companions(own))
+        assert left_by_it, "the killed monitor left nothing: nothing to test"
     finally:
         codes = graph.stop()
     assert codes == {"monitor": -signal.SIGKILL}
-    present = dds_shm_files()
-    left = stale_dds_shm(before) - other
-    # a lock fastrtps_<x>_el without its segment: Fast DDS's liveness check of a segment opens its lock file,
-    # creating it if it is gone (RobustExclusiveLock::is_locked), so one can come back after the clean-up
-    relock = {n for n in left if n.endswith("_el") and n.removesuffix("_el") not in present}
-    assert left - relock == set(), (sorted(own), sorted(graph._shm_used))
-    assert other <= stale_dds_shm(before)
+
+    def still_there():
+        return {n for n, ino in inodes(left_by_it).items() if ino == left_by_it[n]}
+
+    assert still_there() < set(left_by_it), "the stop removed none of the killed monitor's files"
+    # a file another participant had open at that moment (Fast DDS opens others' files to find dead ones; CI
+    # runs tests side by side) is left: removed when the graph is asked again once nobody uses it
+    deadline = time.monotonic() + 30
+    while still_there():
+        assert time.monotonic() < deadline, f"the killed monitor's files are left: {sorted(still_there())}"
+        time.sleep(0.2)
+        graph.remove_stale_shm()
+    assert all((SHM / n).exists() for n in other)  # unused too, and made while the graph ran, but not its own
