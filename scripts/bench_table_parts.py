@@ -20,13 +20,16 @@ With ``numba`` importable (not a pbetc dependency: ``pip install numba`` into th
 the recurrence is also run as a compiled loop in the same order of operations, alternating with the
 LAPACK one so both see the same load: the events must be the same in every cell (bit for bit). The
 table's median time is reported for both, with the median of the runs' differences (flagged when it
-exceeds what the recurrence itself took: the machine's speed drifted), and so is what ``import numba``
+exceeds what the recurrence itself took: the machine's speed drifted). The steadier figure: every
+recurrence of one table, captured and replayed call by call through both, in turn (fastest of ``--repeat``
+replays; the results must be equal bit for bit). Reported too: what ``import numba``
 and loading the kernel from numba's on-disk cache cost a fresh process (``--repeat`` times, median), the
 price every CLI call, sweep worker and node would pay.
 
 Last line: ``parts table_s=<median> timed_s=<median with the timers> evaluate_s=... integrate_s=...
 recurrence_s=... decide_s=... record_s=... engine_s=... best_bound_s=<the table without its largest part>
-[numba_table_s=... numba_saves_s=... numba_start_s=...] differing_cells=<n> goal table_s<1: met|MISSED``.
+[numba_table_s=... numba_saves_s=... recurrence_lapack_s=... recurrence_numba_s=...
+numba_start_s=...] differing_cells=<n> goal table_s<1: met|MISSED``.
 """
 from __future__ import annotations
 
@@ -177,6 +180,38 @@ def start_cost(directory: Path, repeat: int) -> float:
     return statistics.median(costs)
 
 
+def recurrence_calls(cfg: Any, cells: list[tuple[str, float]], horizon: float) -> list[tuple[Any, np.ndarray, float]]:
+    """The arguments of every recurrence the table solves (copies, taken before the call overwrites them)."""
+    calls: list[tuple[Any, np.ndarray, float]] = []
+    original = lyapunov.first_order
+
+    def capture(E: Any, x: np.ndarray, y0: float) -> np.ndarray:
+        calls.append((E if np.ndim(E) == 0 else np.array(E), x.copy(), y0))
+        return original(E, x, y0)
+
+    with patched([(lyapunov, "first_order", capture), (blocks_chain, "first_order", capture)]):
+        run_table(cfg, cells, horizon)
+    return calls
+
+
+def replay(calls: list[tuple[Any, np.ndarray, float]], compiled: Callable[..., np.ndarray]) -> tuple[float, float, int]:
+    """Seconds the LAPACK and the compiled recurrence take over ``calls``, call by call in turn (both see the same
+    load), and how many calls gave a different result (bit for bit)."""
+    lapack_s = compiled_s = 0.0
+    differ = 0
+    for E, x, y0 in calls:
+        a, b = x.copy(), x.copy()
+        t0 = time.perf_counter()
+        ya = lyapunov.first_order(E, a, y0)
+        t1 = time.perf_counter()
+        yb = compiled(E, b, y0)
+        t2 = time.perf_counter()
+        lapack_s += t1 - t0
+        compiled_s += t2 - t1
+        differ += not np.array_equal(ya, yb)
+    return lapack_s, compiled_s, differ
+
+
 def same_events(a: dict[Any, Any], b: dict[Any, Any]) -> list[Any]:
     return [cell for cell in a if not (np.array_equal(a[cell].event_times, b[cell].event_times)
                                        and np.array_equal(a[cell].inputs, b[cell].inputs))]
@@ -228,6 +263,11 @@ def main() -> int:
                 line += f", with the compiled recurrence {timings['numba']:.3f} s"
             print(line, flush=True)
         numba_start = start_cost(Path(tmp), args.repeat) if compiled is not None else None
+        replayed = None
+        if compiled is not None:
+            calls = recurrence_calls(cfg, cells, args.horizon)
+            replayed = min((replay(calls, compiled) for _ in range(args.repeat)), key=lambda r: r[0])
+            del calls
 
     table_s, timed_s = statistics.median(plain_s), statistics.median(tables)
     names = ["evaluate", "integrate", "recurrence", "decide", "record"]
@@ -251,7 +291,14 @@ def main() -> int:
               f"{numba_start:.3f} s to import numba and load the kernel")
         if saved > med["recurrence"]:
             print(f"  (more than the recurrence's own {med['recurrence']:.3f} s: the machine's speed drifted)")
-        line += f" numba_table_s={n:.3f} numba_saves_s={saved:.3f} numba_start_s={numba_start:.3f}"
+        assert replayed is not None
+        lapack_s, compiled_s, calls_differ = replayed
+        print(f"the table's recurrences replayed call by call, LAPACK and compiled in turn (fastest of {args.repeat}): "
+              f"{lapack_s:.3f} s against {compiled_s:.3f} s, a saving of {lapack_s - compiled_s:.3f} s; "
+              f"{calls_differ} call(s) with a different result")
+        differ.update(["recurrence"] if calls_differ else [])
+        line += (f" numba_table_s={n:.3f} numba_saves_s={saved:.3f} recurrence_lapack_s={lapack_s:.3f} "
+                 f"recurrence_numba_s={compiled_s:.3f} numba_start_s={numba_start:.3f}")
     if differ:
         print(f"DIFFERENT EVENTS in {sorted(differ)}")
     verdict = ("met" if table_s < GOAL_S else "MISSED") if args.horizon == 500 else "n/a (the goal is at 500 s)"
