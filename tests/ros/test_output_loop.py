@@ -35,11 +35,10 @@ def graph_view(domain_id, out):
         rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node("pbetc_test_graph", context=context)
         try:
-            deadline = time.monotonic() + 20
-            while time.monotonic() < deadline:
-                names = node.get_node_names_and_namespaces()
-                if ("trigger", "/") in names and node.count_subscribers("/pbetc/measurement") >= 3:
-                    break
+            deadline = time.monotonic() + 60  # discovery of a new participant: seconds beside a busy CPU
+            while not (("trigger", "/") in node.get_node_names_and_namespaces()
+                       and node.count_subscribers("/pbetc/measurement") >= 3):
+                assert time.monotonic() < deadline, "the test's participant did not discover the trigger in 60 s"
                 time.sleep(0.05)
             out["trigger_subscriptions"] = {n for n, _ in node.get_subscriber_names_and_types_by_node("trigger", "/")}
             out["profile_subscribers"] = node.count_subscribers("/pbetc/profile")
