@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import importlib
 import os
 import statistics
 import subprocess
@@ -51,8 +52,6 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import importlib  # noqa: E402
 
 from pbetc_core import blocks, blocks_chain, blocks_engine, load_config, lyapunov, triggers  # noqa: E402
 from pbetc_core.paper import TABLE1_C  # noqa: E402
