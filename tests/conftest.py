@@ -71,45 +71,47 @@ _SHM_PREFIXES = ("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_", "sem.
 
 
 @pytest.fixture(autouse=True, scope="session")
-def no_shm_left():
-    """Tests kill processes on purpose (SIGKILL of nodes, of a sweep's client and its pool): at the end of
-    the session remove what they left in /dev/shm that no other live process uses (this process maps the
-    segments of killed peers its own DDS participants talked to, and is about to exit)."""
+def shm_of_this_session():
+    """The /dev/shm files this test process and its children are seen to map or hold open (by identity, twice
+    a second: :class:`pbetc_ros.shm.ShmRecord`). Tests kill processes on purpose (SIGKILL of nodes, of a
+    sweep's client and its pool); the clean-ups below remove what those left, and only that: another job's
+    files on the machine are not the session's, even unused ones. At the end of the session it removes what
+    is left that no other live process uses (this process maps the segments of killed peers its own DDS
+    participants talked to, and is about to exit)."""
     try:
-        from pbetc_ros.launch import dds_shm_files, remove_stale_dds_shm
+        from pbetc_ros.shm import ShmRecord, process_tree
     except ImportError:  # without the ROS extra nothing here starts DDS
-        yield
+        yield None
         return
     import os
 
-    before = dds_shm_files(_SHM_PREFIXES)
-    yield
-    remove_stale_dds_shm(before, _SHM_PREFIXES, ignore_pids=frozenset({os.getpid()}))
+    me = os.getpid()
+    record = ShmRecord(lambda: process_tree({me}), prefixes=_SHM_PREFIXES)
+    record.start()
+    yield record
+    record.stop()
+    record.remove_stale(ignore_pids=frozenset({me}))
 
 
 @pytest.fixture(autouse=True)
-def no_stale_dds_files_after_a_test():
-    """After each test, what it (or a test beside it) left in /dev/shm that no live process uses: Fast DDS
-    numbers its port files machine-wide, so a later test's participant would be given a killed node's port,
-    and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053: matched, yet no sample arrives).
-    Files in use, this process's included, are left, and so are the fake files of
-    tests/ros/test_shm_cleanup.py, which a test beside it may be looking at."""
-    try:
-        from pbetc_ros.launch import dds_shm_files, remove_stale_dds_shm
-    except ImportError:
+def no_stale_dds_files_after_a_test(shm_of_this_session):
+    """After each test, the files made during it that the session's processes used and no live process uses
+    any more: Fast DDS numbers its port files machine-wide, so a later test's participant would be given a
+    killed node's port, and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053: matched, yet no
+    sample arrives). A file of a process killed within half a second of making it is not known as the
+    session's and stays."""
+    record = shm_of_this_session
+    if record is None:
         yield
         return
-    import re
+    import time
 
-    def fake(name):  # tests/ros/test_shm_cleanup.py's own files: port numbers no participant can have
-        port = re.search(r"port(\d+)", name)
-        return port is not None and int(port.group(1)) > 65535
+    from pbetc_ros.shm import dds_shm_files
 
-    before = dds_shm_files(_SHM_PREFIXES)
+    before, since = dds_shm_files(_SHM_PREFIXES), time.monotonic()
     yield
-    new = dds_shm_files(_SHM_PREFIXES) - before
-    if new:
-        remove_stale_dds_shm(before | {n for n in new if fake(n)}, _SHM_PREFIXES)
+    if dds_shm_files(_SHM_PREFIXES) - before:
+        record.remove_stale(before, since)
 
 
 @pytest.fixture(scope="session")

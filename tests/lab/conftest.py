@@ -98,7 +98,7 @@ class Tracker:
             except OSError:
                 pass
         named = processes_naming(str(self.folder)) if self.folder is not None else []
-        from pbetc_ros.launch import shm_files_of
+        from pbetc_ros.shm import shm_files_of
 
         self.shm |= shm_files_of(set(self.netns.pids_in(self.inodes)) | set(named))
 
@@ -142,7 +142,7 @@ def no_leftovers(lab_reason, tmp_path, monkeypatch):
     tracker = Tracker(tmp_path)
     yield tracker
     left = tracker.leftovers(tmp_path)
-    from pbetc_ros.launch import stale_dds_shm
+    from pbetc_ros.shm import stale_dds_shm
 
     # files the test's own processes used that are still there and used by no live process (another job's files
     # on the machine are not the test's)

@@ -1,10 +1,11 @@
 """What a graph removes from /dev/shm: only files nobody uses, and after clean exits only orphaned port
 semaphores (pbetc_ros.launch). Port numbers above 65535 cannot be a real participant's."""
 import os
+import sys
 
 import pytest
 
-from pbetc_ros.launch import SHM, dds_shm_files, orphan_port_mutexes
+from pbetc_ros.shm import SHM, dds_shm_files, orphan_port_mutexes
 
 pytestmark = pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm on this machine")
 
@@ -76,7 +77,7 @@ def test_a_file_of_the_same_name_in_a_private_dev_shm_is_another_file(shm_names)
     in use nor count as the machine's."""
     import subprocess
 
-    from pbetc_ros.launch import shm_files_of, stale_dds_shm
+    from pbetc_ros.shm import shm_files_of, stale_dds_shm
 
     before = dds_shm_files()
     name = shm_names("fastrtps_port99906")  # on the machine, used by nobody
@@ -98,7 +99,7 @@ def test_a_file_of_the_same_name_in_a_private_dev_shm_is_another_file(shm_names)
 def test_a_port_semaphore_is_in_use_while_its_port_segment_is(shm_names):
     """A live participant keeps its port segment mapped but its semaphore open only while it opens the port:
     the semaphore is not stale (a cleanup beside a running loop must not take it) until the segment is."""
-    from pbetc_ros.launch import stale_dds_shm
+    from pbetc_ros.shm import stale_dds_shm
 
     before = dds_shm_files()
     segment, mutex = shm_names("fastrtps_port99907"), shm_names("sem.fastrtps_port99907_mutex")
@@ -118,7 +119,8 @@ def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_na
     import signal
     import time
 
-    from pbetc_ros.launch import Graph, shm_files_of, stale_dds_shm, with_port_companions
+    from pbetc_ros.launch import Graph
+    from pbetc_ros.shm import shm_files_of, stale_dds_shm, with_port_companions
 
     def inodes(names):
         out = {}
@@ -164,3 +166,39 @@ def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_na
         time.sleep(0.2)
         graph.remove_stale_shm()
     assert all((SHM / n).exists() for n in other)  # unused too, and made while the graph ran, but not its own
+
+
+def test_a_record_of_a_process_tree_removes_a_killed_child_s_file_and_leaves_one_nobody_used(shm_names):
+    """The test session's own record (tests/conftest.py): the files of this process's children, seen while
+    they ran; a file nobody here was seen to use stays, and so does one last seen before ``since``."""
+    import subprocess
+    import time
+
+    from pbetc_ros.shm import ShmRecord, process_tree
+
+    before = dds_shm_files()
+    record = ShmRecord(lambda: process_tree({os.getpid()}), sample_s=0.05)
+    theirs = shm_names("fastrtps_port99911")  # as another job's, never used here
+    old = shm_names("fastrtps_port99912")
+    with open(SHM / old):
+        record.note_users({os.getpid()})
+    since = time.monotonic()
+    child_file = "fastrtps_port99913"
+    shm_names(child_file)  # removed at the end if the record did not
+    child = subprocess.Popen([sys.executable, "-c", f"import time; f = open('/dev/shm/{child_file}'); "
+                              "print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
+    record.start()
+    try:
+        assert child.stdout.readline().strip() == b"ready"
+        deadline = time.monotonic() + 30
+        while child_file not in record.seen():
+            assert time.monotonic() < deadline, "the record did not see the child's file within 30 s"
+            time.sleep(0.05)
+    finally:
+        record.stop()
+        child.kill()
+        child.wait()
+    removed = record.remove_stale(before, since)
+    assert child_file in removed and not (SHM / child_file).exists()
+    assert (SHM / theirs).exists() and (SHM / old).exists() and old not in removed
+    assert old in record.remove_stale(before)  # without ``since`` it counts
