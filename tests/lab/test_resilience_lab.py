@@ -136,10 +136,12 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
         tmp_path, domain_id, no_leftovers):
     """50 ms fixed delay on controller>plant, R-CETC (an event every ~0.15 s here, each delay clean).
 
-    No input crossed the link faster than 50 ms (trigger's send -> plant's receipt, one wall clock), and no
-    update acted earlier than 50 ms after its event (the monitor's actuation delay: application time from
-    the plant's acknowledgement minus t_j; the plant holds its clock at t = 0 until U_0 arrives, so U_0
-    acts from t = 0 by design). Lateness is the machine's load (the trigger's reaction, the userspace
+    No input crossed the link faster than 50 ms (trigger's send -> plant's receipt, one wall clock), none was
+    sent before its sample's wall time, and no update acted earlier than 50 ms after its event while the
+    plant kept up with the wall clock (the monitor's actuation delay: application time from the plant's
+    acknowledgement minus t_j; the plant holds its clock at t = 0 until U_0 arrives, so U_0 acts from t = 0
+    by design; a plant behind the wall clock shortens it by its lag, and how often that happens is the
+    machine's load). Lateness is the machine's load (the trigger's reaction, the userspace
     switch on shared cores), earliness would be a bug: the typical delay is a latency and is measured in
     ``scripts/bench_network.py`` (its delay cells), not asserted here. The sensor period is 10 ms: the
     plant applies an input at its latest sample, and the trigger keeps up with the stream beside another
@@ -182,12 +184,16 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
         if r["j"] in part:
             q = part[r["j"]]
             assert r["delay_s"] * 1e3 == pytest.approx(q["trigger"] + q["network"] + q["plant"], abs=0.2), (r, q)
-    # and adds the trigger's reaction (up to 300 ms beside a second job) to the link's 50 ms (less the 1 ms of
-    # stamping): never shorter, unless the plant's clock was more than a sample behind the wall clock when
-    # U_j arrived (real-time pacing on a loaded machine: the samples it had not reached yet are time the input
-    # did not have to wait; "plant" < -10 ms in the parts)
+    # the trigger sent no U_j before the wall time of its sample t_j (real-time pacing never runs ahead of the
+    # wall clock, it only falls behind): so every delay is at least the link's 50 ms less the plant's lag when
+    # U_j arrived ("plant" < 0 in the parts: the samples it had not reached yet are time the input did not have
+    # to wait), whatever the machine's load
+    assert all(p["trigger"] >= -0.1 for p in kept), f"sent before its sample's wall time: {parts}"
+    # and where the plant kept up (at most a sample behind), it adds the trigger's reaction (up to 300 ms beside
+    # a second job) to the link's 50 ms (less the 1 ms of stamping): never shorter. How many updates found the
+    # plant keeping up is the machine's load (2 of 9 beside a CPU hog on 2 cores), so one is enough
     on_time = [r["delay_s"] for r in records if r["j"] not in part or -part[r["j"]]["plant"] <= sp * 1e3]
-    assert len(on_time) >= 3 and min(on_time) >= 0.049, \
+    assert len(on_time) >= 1 and min(on_time) >= 0.049, \
         f"actuation delays {np.round(delays * 1e3, 2).tolist()} ms; where they went: {parts}"
     assert mon["actuation"][0]["delay_s"] == pytest.approx(0.0, abs=1e-12)
 
