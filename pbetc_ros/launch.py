@@ -229,13 +229,13 @@ class Graph:
 
     def remove_stale_shm(self) -> list[str]:
         """Remove what the graph's nodes left in /dev/shm: the files created since the graph started that one of
-        them was seen to map or hold open (:meth:`note_shm_users`, and every SHM_SAMPLE_S while they run; the
-        same file, by device and inode) and no live process uses any more, with each such segment's lock and
-        port semaphore. A node killed by a signal leaves its own; a clean exit can leave a port segment whose
-        last user goes after it, or a port's semaphore (see :func:`orphan_port_mutexes`). Files of other
-        processes are left alone, even unused ones. Call it again after closing a participant of this
-        process. Placed nodes (a lab's hosts) have their own /dev/shm, which goes with the lab: none of their
-        files is here."""
+        them was seen to map or hold open (:meth:`note_shm_users`, and every SHM_SAMPLE_S while they run), or
+        that were the lock or port semaphore beside such a segment then, and that no live process uses any more:
+        the same files, by device and inode (:meth:`pbetc_ros.shm.ShmRecord.remove_stale`). A node killed by a
+        signal leaves its own; a clean exit can leave a port segment whose last user goes after it, or a port's
+        semaphore. Files of other processes are left alone, even unused ones. Call it again after closing a
+        participant of this process. Placed nodes (a lab's hosts) have their own /dev/shm, which goes with the
+        lab: none of their files is here."""
         return self.shm.remove_stale()
 
     def __enter__(self) -> Graph:

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["SHM", "FileId", "ShmRecord", "dds_shm_files", "stale_dds_shm", "remove_stale_dds_shm",
-           "orphan_port_mutexes", "with_port_companions", "process_tree", "shm_ids_of", "shm_files_of"]
+__all__ = ["SHM", "FileId", "ShmRecord", "dds_shm_files", "stale_dds_shm", "with_port_companions", "process_tree",
+           "shm_ids_of", "shm_files_of"]
 
 SHM = Path("/dev/shm")
 _SHM_PATHS = tuple({b"/dev/shm/", os.path.realpath(SHM).encode() + b"/"})  # as /proc names them (a symlink resolved)
@@ -66,7 +65,7 @@ def _ids_of(pids: set[int], only_shm: bool = False) -> set[FileId]:
                     continue
         for fd in fds:
             try:
-                if only_shm and not os.readlink(f"/proc/{pid}/fd/{fd}").encode().startswith(_SHM_PATHS):
+                if only_shm and not os.readlink(os.fsencode(f"/proc/{pid}/fd/{fd}")).startswith(_SHM_PATHS):
                     continue
                 st = os.stat(f"/proc/{pid}/fd/{fd}")
             except OSError:
@@ -93,13 +92,22 @@ def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXE
     (``ignore_pids``: processes about to exit, whose use does not count). A port's semaphore
     ``sem.fastrtps_port<N>_mutex`` is open only while a participant opens the port, so it counts as in use
     while its segment ``fastrtps_port<N>`` is there and not stale itself."""
+    return set(_stale_ids(before, prefixes, ignore_pids))
+
+
+def _stale_ids(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+               ignore_pids: frozenset[int] = frozenset()) -> dict[str, FileId]:
+    """:func:`stale_dds_shm` with the files' identities. A name whose file changed while the processes were
+    looked at (made again, or opened by a process already looked at) is left out."""
     new = dds_shm_files(prefixes) - before
     if not new:
-        return set()
+        return {}
+    ids = _shm_ids(new)
     used = _used_ids(ignore_pids)
-    stale = {n for n, i in _shm_ids(new).items() if i not in used}
+    stale = {n: i for n, i in _shm_ids(new).items() if i not in used and ids.get(n) == i}
     present = dds_shm_files()
-    return {n for n in stale if (port := _port_of_mutex(n)) is None or port not in present or port in stale}
+    return {n: i for n, i in stale.items()
+            if (port := _port_of_mutex(n)) is None or port not in present or port in stale}
 
 
 def _port_of_mutex(name: str) -> str | None:
@@ -109,28 +117,57 @@ def _port_of_mutex(name: str) -> str | None:
     return None
 
 
-def orphan_port_mutexes(before: set[str]) -> set[str]:
-    """Port semaphores ``sem.fastrtps_port<N>_mutex`` created since ``before`` whose port segment
-    ``fastrtps_port<N>`` is gone and that no live process uses. A clean exit removes both, but a port's
-    semaphore outlives its segment when another participant still had it open as its owner exited (seen
-    once under a CPU hog, left by the test process's own status watcher); removing a segment or a
-    semaphore whose segment exists could break a live participant, so nothing else is touched."""
-    files = dds_shm_files()
-    return {n for n in stale_dds_shm(before) if (port := _port_of_mutex(n)) is not None and port not in files}
-
-
 def with_port_companions(names: set[str]) -> set[str]:
     """``names`` and, for each segment ``fastrtps_<x>`` among them, its lock ``fastrtps_<x>_el`` (and for a port
     segment ``fastrtps_port<N>`` its semaphore ``sem.fastrtps_port<N>_mutex``): a participant maps or opens
     those only at times (a port's while it opens the port), so a look at its files can miss them while the
-    segment is there."""
+    segment is there. A port has one segment at a time, so those of the name beside a segment in use are
+    its own."""
     segments = {n for n in names if n.startswith("fastrtps_") and not n.endswith("_el")}
     ports = {n for n in segments if n.removeprefix("fastrtps_port").isdigit()}
     return names | {f"{n}_el" for n in segments} | {f"sem.{n}_mutex" for n in ports}
 
 
 def process_tree(roots: set[int]) -> set[int]:
-    """``roots`` and their live descendants (a node placed on a lab host runs under a wrapper)."""
+    """``roots`` and their live descendants (a node placed on a lab host runs under a wrapper). A process whose
+    parent died has another parent now and is not found."""
+    out, todo = set(), list(roots)
+    by_parent: dict[int, list[int]] | None = None
+    while todo:
+        pid = todo.pop()
+        if pid in out:
+            continue
+        out.add(pid)
+        if by_parent is None:
+            kids = _children_of(pid)
+            if kids is not None:
+                todo += kids
+                continue
+            by_parent = _children_by_parent()
+        todo += by_parent.get(pid, [])
+    return out
+
+
+def _children_of(pid: int) -> list[int] | None:
+    """The children of ``pid`` from its threads' ``children`` lists in /proc (none if it is gone), or None on a
+    kernel without those lists."""
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return []
+    kids: list[int] = []
+    for t in tasks:
+        try:
+            kids += [int(c) for c in Path(f"/proc/{pid}/task/{t}/children").read_text().split()]
+        except FileNotFoundError:
+            if os.path.exists(f"/proc/{pid}/task/{t}"):
+                return None
+        except (OSError, ValueError):
+            continue
+    return kids
+
+
+def _children_by_parent() -> dict[int, list[int]]:
     children: dict[int, list[int]] = {}
     for entry in filter(str.isdigit, os.listdir("/proc")):
         try:
@@ -138,20 +175,27 @@ def process_tree(roots: set[int]) -> set[int]:
         except (OSError, ValueError, IndexError):
             continue
         children.setdefault(ppid, []).append(int(entry))
-    out, todo = set(), list(roots)
-    while todo:
-        pid = todo.pop()
-        if pid not in out:
-            out.add(pid)
-            todo += children.get(pid, [])
-    return out
+    return children
 
 
 def shm_ids_of(pids: set[int]) -> dict[str, FileId]:
     """The files of the machine's /dev/shm that the processes ``pids`` have mapped or open now, with their
     identities (not those of a lab host's own /dev/shm, whatever their names)."""
-    used = _ids_of(pids, only_shm=True)
+    try:
+        dev = os.stat(SHM).st_dev
+    except OSError:
+        return {}
+    used = _ids_of({p for p in pids if _shm_device_of(p) in (dev, None)}, only_shm=True)
     return {n: i for n, i in _shm_ids(dds_shm_files(("",))).items() if i in used}
+
+
+def _shm_device_of(pid: int) -> int | None:
+    """The device of /dev/shm as the process ``pid`` sees it (a lab host's node: its own tmpfs, whose maps
+    need not be read), or None if that cannot be told."""
+    try:
+        return os.stat(f"/proc/{pid}/root{SHM}").st_dev
+    except OSError:
+        return None
 
 
 def shm_files_of(pids: set[int]) -> set[str]:
@@ -159,22 +203,18 @@ def shm_files_of(pids: set[int]) -> set[str]:
     return set(shm_ids_of(pids))
 
 
-def _unlink(names: set[str]) -> list[str]:
+def _unlink(expected: dict[str, FileId]) -> list[str]:
+    """Remove the files named, each only if it is still the file of that identity."""
     removed = []
-    for name in sorted(names):
+    for name in sorted(expected):
+        if _shm_ids({name}).get(name) != expected[name]:
+            continue
         try:
             (SHM / name).unlink()
             removed.append(name)
         except OSError:
             pass
     return removed
-
-
-def remove_stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
-                         ignore_pids: frozenset[int] = frozenset()) -> list[str]:
-    """Remove :func:`stale_dds_shm`: a SIGKILLed node leaves its segments and semaphores behind (a clean
-    exit removes them). Returns the names removed."""
-    return _unlink(stale_dds_shm(before, prefixes, ignore_pids))
 
 
 class ShmRecord:
@@ -186,10 +226,12 @@ class ShmRecord:
                  prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES) -> None:
         self.pids, self.sample_s, self.prefixes = pids, sample_s, prefixes
         self.before = dds_shm_files(prefixes)
-        self._seen: dict[FileId, tuple[str, float]] = {}  # name and when last seen (time.monotonic)
+        self._seen: dict[FileId, str] = {}
         self._lock = threading.Lock()
         self._done = threading.Event()  # set: the sampler is to stop
         self._sampler: threading.Thread | None = None
+        self.sample_errors: list[str] = []
+        """What went wrong in samples (the sampler goes on): the first few."""
 
     def start(self) -> None:
         """Sample in the background (again, after a :meth:`stop`); nothing if it already does."""
@@ -207,15 +249,20 @@ class ShmRecord:
 
     def _sample(self, done: threading.Event) -> None:
         while not done.wait(self.sample_s):
-            pids = self.pids()
-            if pids:
-                self.note(shm_ids_of(pids))
+            try:
+                pids = self.pids()
+                if pids:
+                    self.note(shm_ids_of(pids))
+            except Exception as exc:  # noqa: BLE001 (one sample lost; the next one notes the files again)
+                if len(self.sample_errors) < 10:
+                    self.sample_errors.append(f"{type(exc).__name__}: {exc}")
 
     def note(self, found: dict[str, FileId]) -> None:
-        """Count ``found`` (:func:`shm_ids_of`) as seen."""
-        now = time.monotonic()
+        """Count ``found`` (:func:`shm_ids_of`) as seen, with the lock and semaphore files there now of each
+        segment among them (:func:`with_port_companions`)."""
+        found = {**_shm_ids(with_port_companions(set(found)) - set(found)), **found}
         with self._lock:
-            self._seen.update((i, (n, now)) for n, i in found.items())
+            self._seen.update((i, n) for n, i in found.items())
 
     def note_users(self, pids: set[int]) -> None:
         """Count the files of ``pids`` and their children now as seen."""
@@ -224,24 +271,23 @@ class ShmRecord:
     def seen(self) -> set[str]:
         """The names of the files seen."""
         with self._lock:
-            return {n for n, _ in self._seen.values()}
+            return set(self._seen.values())
 
-    def remove_stale(self, before: set[str] | None = None, since: float | None = None,
-                     ignore_pids: frozenset[int] = frozenset()) -> list[str]:
-        """Remove the files created since ``before`` (default: since the record was made) that were seen (since
-        the ``time.monotonic()`` value ``since``, if given) and that no live process but ``ignore_pids`` uses
-        any more (the same file, by device and inode), with each such segment's lock and port semaphore. Files
-        not seen are left alone, even unused ones: another job's leftovers, or a file of a process killed within
-        ``sample_s`` of creating it. Returns the names removed."""
+    def ours(self, names: set[str]) -> set[str]:
+        """Those of ``names`` whose file now is one that was seen."""
+        with self._lock:
+            seen = set(self._seen)
+        return {n for n, i in _shm_ids(names).items() if i in seen}
+
+    def remove_stale(self, before: set[str] | None = None, ignore_pids: frozenset[int] = frozenset()) -> list[str]:
+        """Remove the files created since ``before`` (default: since the record was made) that were seen and that
+        no live process but ``ignore_pids`` uses any more: the same files, by device and inode (a name Fast DDS
+        gave one of the processes' files can name another job's file by now). Files not seen are left alone,
+        even unused ones: another job's leftovers, a file of a process killed within ``sample_s`` of creating
+        it, or a segment's lock file made again by a liveness check after the segment's last sample (Fast DDS
+        opens it with O_CREAT). Returns the names removed."""
         before = self.before if before is None else before
         with self._lock:
-            seen = {i: n for i, (n, t) in self._seen.items() if since is None or t >= since}
-        stale = stale_dds_shm(before, self.prefixes, ignore_pids)
-        now = _shm_ids(stale | set(seen.values()))
-        # by identity: a name Fast DDS gave one of the processes' files can name another job's file by now
-        ours = {n for n in stale if now.get(n) in seen}
-        # a lock or semaphore goes with a file seen that is gone or is still the one seen
-        companions = with_port_companions({n for i, n in seen.items() if now.get(n, i) == i})
-        # the own files first: a port segment removed here turns its semaphore into an orphan
-        removed = _unlink(ours | (stale & companions))
-        return removed + _unlink(orphan_port_mutexes(before) & companions)
+            seen = set(self._seen)
+        stale = _stale_ids(before, self.prefixes, ignore_pids)
+        return _unlink({n: i for n, i in stale.items() if i in seen})

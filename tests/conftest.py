@@ -72,18 +72,15 @@ _SHM_PREFIXES = ("fastrtps_", "fastdds_", "sem.fastrtps_", "sem.fastdds_", "sem.
 
 @pytest.fixture(autouse=True, scope="session")
 def shm_of_this_session():
-    """The /dev/shm files this test process and its children are seen to map or hold open (by identity, twice
-    a second: :class:`pbetc_ros.shm.ShmRecord`). Tests kill processes on purpose (SIGKILL of nodes, of a
+    """The /dev/shm files this test process and its descendants are seen to map or hold open (by identity,
+    twice a second: :class:`pbetc_ros.shm.ShmRecord`). Tests kill processes on purpose (SIGKILL of nodes, of a
     sweep's client and its pool); the clean-ups below remove what those left, and only that: another job's
-    files on the machine are not the session's, even unused ones. At the end of the session it removes what
-    is left that no other live process uses (this process maps the segments of killed peers its own DDS
-    participants talked to, and is about to exit)."""
-    try:
-        from pbetc_ros.shm import ShmRecord, process_tree
-    except ImportError:  # without the ROS extra nothing here starts DDS
-        yield None
-        return
+    files on the machine are not the session's, even unused ones. At the end of the session it removes those
+    of the files it saw that are left and that no other live process uses (this process maps the segments of
+    killed peers its own DDS participants talked to, and is about to exit)."""
     import os
+
+    from pbetc_ros.shm import ShmRecord, process_tree
 
     me = os.getpid()
     record = ShmRecord(lambda: process_tree({me}), prefixes=_SHM_PREFIXES)
@@ -93,25 +90,29 @@ def shm_of_this_session():
     record.remove_stale(ignore_pids=frozenset({me}))
 
 
-@pytest.fixture(autouse=True)
-def no_stale_dds_files_after_a_test(shm_of_this_session):
-    """After each test, the files made during it that the session's processes used and no live process uses
-    any more: Fast DDS numbers its port files machine-wide, so a later test's participant would be given a
-    killed node's port, and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053: matched, yet no
-    sample arrives). A file of a process killed within half a second of making it is not known as the
-    session's and stays."""
-    record = shm_of_this_session
-    if record is None:
-        yield
-        return
-    import time
+@pytest.fixture(scope="session")
+def _shm_in_use_at_a_teardown():
+    """The session's files that were still in use when a test ended: a later test's clean-up looks at them."""
+    return set()
 
+
+@pytest.fixture(autouse=True)
+def no_stale_dds_files_after_a_test(shm_of_this_session, _shm_in_use_at_a_teardown):
+    """After each test, the files made during it (or left in use by an earlier one) that the session's
+    processes used and no live process uses any more: Fast DDS numbers its port files machine-wide, so a later
+    test's participant would be given a killed node's port, and a reader on such a port can hear nothing
+    (eProsima/Fast-DDS#5053: matched, yet no sample arrives). A file of a process killed within half a second
+    of making it is not known as the session's and stays."""
     from pbetc_ros.shm import dds_shm_files
 
-    before, since = dds_shm_files(_SHM_PREFIXES), time.monotonic()
+    record, pending = shm_of_this_session, _shm_in_use_at_a_teardown
+    before = dds_shm_files(_SHM_PREFIXES) - pending
     yield
-    if dds_shm_files(_SHM_PREFIXES) - before:
-        record.remove_stale(before, since)
+    new = dds_shm_files(_SHM_PREFIXES) - before
+    if new:
+        record.remove_stale(before)
+        pending.clear()
+        pending.update(record.ours(new))  # still there: in use
 
 
 @pytest.fixture(scope="session")

@@ -1,13 +1,20 @@
-"""What a graph removes from /dev/shm: only files nobody uses, and after clean exits only orphaned port
-semaphores (pbetc_ros.launch). Port numbers above 65535 cannot be a real participant's."""
+"""What a graph and the test session remove from /dev/shm (pbetc_ros.shm): only files their own processes were
+seen to use and nobody uses any more. The fake files here have port numbers above 65535, which no participant
+can have, salted by this process's id so that two runs of these tests on one machine do not share them."""
 import os
 import sys
 
 import pytest
 
-from pbetc_ros.shm import SHM, dds_shm_files, orphan_port_mutexes
+from pbetc_ros.shm import SHM, dds_shm_files
 
 pytestmark = pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm on this machine")
+_BASE = 100_000 + 20 * (os.getpid() % 100_000)
+
+
+def port(k):
+    """The name of this process's fake port segment number ``k`` (0..19)."""
+    return f"fastrtps_port{_BASE + k}"
 
 
 @pytest.fixture
@@ -16,7 +23,7 @@ def shm_names():
 
     def make(name, keep_open=False):
         path = SHM / name
-        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o600)
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
         made.append((path, fd if keep_open else None))
         if not keep_open:
             os.close(fd)
@@ -29,24 +36,12 @@ def shm_names():
         path.unlink(missing_ok=True)
 
 
-def test_only_a_semaphore_whose_port_segment_is_gone_and_that_nobody_uses_is_an_orphan(shm_names):
-    before = dds_shm_files()
-    orphan = shm_names("sem.fastrtps_port99901_mutex")
-    with_segment = shm_names("sem.fastrtps_port99902_mutex")
-    shm_names("fastrtps_port99902")
-    in_use = shm_names("sem.fastrtps_port99903_mutex", keep_open=True)
-    found = orphan_port_mutexes(before)
-    assert orphan in found
-    assert with_segment not in found and "fastrtps_port99902" not in found and in_use not in found
-    assert orphan_port_mutexes(before | {orphan}) & {orphan} == set()  # older than the graph: not ours
-
-
 def test_a_port_of_the_graph_goes_with_its_lock_and_semaphore_but_nothing_else(shm_names, tmp_path):
     from pbetc_ros.launch import Graph
 
     graph = Graph(tmp_path, domain_id=0)
-    ours = [shm_names(n) for n in ("fastrtps_port99904", "fastrtps_port99904_el", "sem.fastrtps_port99904_mutex")]
-    other = [shm_names(n) for n in ("fastrtps_port99905", "sem.fastrtps_port99905_mutex")]
+    ours = [shm_names(n) for n in (port(4), f"{port(4)}_el", f"sem.{port(4)}_mutex")]
+    other = [shm_names(n) for n in (port(5), f"sem.{port(5)}_mutex")]
     graph.note_shm_users(set())  # nothing mapped: the graph knows only what it is told
     with open(SHM / ours[0]):  # as if a node had mapped the segment when it was noted
         graph.note_shm_users({os.getpid()})
@@ -60,7 +55,7 @@ def test_a_name_the_graph_saw_that_now_names_another_file_is_not_the_graph_s(shm
     from pbetc_ros.launch import Graph
 
     graph = Graph(tmp_path, domain_id=0)
-    name = shm_names("fastrtps_port99909")
+    name = shm_names(port(9))
     with open(SHM / name):
         graph.note_shm_users({os.getpid()})
     (SHM / name).unlink()
@@ -80,7 +75,7 @@ def test_a_file_of_the_same_name_in_a_private_dev_shm_is_another_file(shm_names)
     from pbetc_ros.shm import shm_files_of, stale_dds_shm
 
     before = dds_shm_files()
-    name = shm_names("fastrtps_port99906")  # on the machine, used by nobody
+    name = shm_names(port(6))  # on the machine, used by nobody
     script = f"mount -t tmpfs pbetc-test /dev/shm && exec 3>/dev/shm/{name} && echo ready && exec sleep 60"
     holder = subprocess.Popen(["unshare", "--mount", "--propagation", "private", "sh", "-c", script],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -102,7 +97,7 @@ def test_a_port_semaphore_is_in_use_while_its_port_segment_is(shm_names):
     from pbetc_ros.shm import stale_dds_shm
 
     before = dds_shm_files()
-    segment, mutex = shm_names("fastrtps_port99907"), shm_names("sem.fastrtps_port99907_mutex")
+    segment, mutex = shm_names(port(7)), shm_names(f"sem.{port(7)}_mutex")
     fd = os.open(SHM / segment, os.O_RDONLY)  # the participant that owns the port
     try:
         assert stale_dds_shm(before) & {segment, mutex} == set()
@@ -140,12 +135,14 @@ def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_na
         node = graph.start("monitor")
         deadline = time.monotonic() + 60
         own: set[str] = set()
-        while not segment_of_its_own(own) or not own <= graph.shm_seen():  # up, and seen by the graph's sampler
+        # up, and its files seen by the graph's sampler, by identity: a node replaces its first participant's
+        # files (the same port names) within about 50 ms of making them
+        while not segment_of_its_own(own) or graph.shm.ours(own) != own:
             assert node.alive(), node.output()
             assert time.monotonic() < deadline, f"the graph never noted the monitor's files {sorted(own)}"
             own = shm_files_of({node.proc.pid}) & (dds_shm_files() - before)
             time.sleep(0.05)
-        other = {shm_names("fastrtps_port99908"), shm_names("sem.fastrtps_port99908_mutex")}
+        other = {shm_names(port(8)), shm_names(f"sem.{port(8)}_mutex")}
         node.proc.send_signal(signal.SIGKILL)
         node.proc.wait(10)
         left_by_it = inodes(stale_dds_shm(before) & with_port_companions(own))
@@ -168,9 +165,10 @@ def test_a_killed_node_s_files_go_and_another_process_s_unused_files_stay(shm_na
     assert all((SHM / n).exists() for n in other)  # unused too, and made while the graph ran, but not its own
 
 
-def test_a_record_of_a_process_tree_removes_a_killed_child_s_file_and_leaves_one_nobody_used(shm_names):
-    """The test session's own record (tests/conftest.py): the files of this process's children, seen while
-    they ran; a file nobody here was seen to use stays, and so does one last seen before ``since``."""
+def test_a_record_of_a_process_tree_removes_a_killed_child_s_files_and_leaves_what_it_did_not_see(shm_names):
+    """The test session's own record (tests/conftest.py): a killed child's segment and the lock beside it when it
+    was seen go; a file nobody here used stays, and so do a lock and a semaphore made under the name of a
+    segment the record saw once it is gone (another job's port of that number)."""
     import subprocess
     import time
 
@@ -178,27 +176,90 @@ def test_a_record_of_a_process_tree_removes_a_killed_child_s_file_and_leaves_one
 
     before = dds_shm_files()
     record = ShmRecord(lambda: process_tree({os.getpid()}), sample_s=0.05)
-    theirs = shm_names("fastrtps_port99911")  # as another job's, never used here
-    old = shm_names("fastrtps_port99912")
-    with open(SHM / old):
+    theirs = shm_names(port(11))  # as another job's, never used here
+    gone = shm_names(port(12))
+    with open(SHM / gone):
         record.note_users({os.getpid()})
-    since = time.monotonic()
-    child_file = "fastrtps_port99913"
-    shm_names(child_file)  # removed at the end if the record did not
+    (SHM / gone).unlink()
+    later = [shm_names(f"{gone}_el"), shm_names(f"sem.{gone}_mutex")]  # made after the segment went
+    child_file, child_lock = shm_names(port(13)), shm_names(f"{port(13)}_el")
     child = subprocess.Popen([sys.executable, "-c", f"import time; f = open('/dev/shm/{child_file}'); "
                               "print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
     record.start()
     try:
         assert child.stdout.readline().strip() == b"ready"
         deadline = time.monotonic() + 30
-        while child_file not in record.seen():
-            assert time.monotonic() < deadline, "the record did not see the child's file within 30 s"
+        while not {child_file, child_lock} <= record.seen():
+            assert time.monotonic() < deadline, f"the record did not see the child's files within 30 s: {record.seen()}"
             time.sleep(0.05)
     finally:
         record.stop()
         child.kill()
         child.wait()
-    removed = record.remove_stale(before, since)
-    assert child_file in removed and not (SHM / child_file).exists()
-    assert (SHM / theirs).exists() and (SHM / old).exists() and old not in removed
-    assert old in record.remove_stale(before)  # without ``since`` it counts
+    assert record.ours({child_file, theirs, *later}) == {child_file}
+    assert sorted(record.remove_stale(before)) == sorted([child_file, child_lock])
+    assert all((SHM / n).exists() for n in [theirs, *later])
+    assert record.sample_errors == []
+
+
+def test_shm_ids_of_a_process_with_a_file_name_that_is_not_utf8(tmp_path):
+    """Any path can be open in a process the record watches: the sampler must not stop at one."""
+    from pbetc_ros.shm import shm_ids_of
+
+    fd = os.open(os.fsencode(tmp_path) + b"/x\xff", os.O_CREAT | os.O_RDWR, 0o600)
+    try:
+        assert isinstance(shm_ids_of({os.getpid()}), dict)
+    finally:
+        os.close(fd)
+
+
+_INNER = '''
+import os, subprocess, sys, time
+from pbetc_ros.shm import SHM
+
+NAMES = os.environ["PBETC_TEST_SHM_NAMES"].split(",")
+
+
+def test_a_child_makes_a_file_and_is_killed(shm_of_this_session):
+    os.close(os.open(SHM / NAMES[1], os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600))  # never open at a sample
+    child = subprocess.Popen([sys.executable, "-c", f"import time; f = open('/dev/shm/{NAMES[0]}', 'x'); "
+                              "print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE)
+    try:
+        assert child.stdout.readline().strip() == b"ready"
+        deadline = time.monotonic() + 30
+        while NAMES[0] not in shm_of_this_session.seen():
+            assert time.monotonic() < deadline, "not seen"
+            time.sleep(0.05)
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_the_next_test_finds_it_removed_and_the_unused_file_kept():
+    assert not (SHM / NAMES[0]).exists()
+    assert (SHM / NAMES[1]).exists()
+'''
+
+
+def test_the_test_session_removes_after_a_test_what_its_killed_child_used_and_nothing_else(tmp_path):
+    """tests/conftest.py's own clean-up, in a pytest session of its own (the conftest loaded as a plugin): after a
+    test, the file its killed child used is gone; a file made meanwhile that no process of the session used
+    (another job's) stays, at the end of the session too."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    used, unused = port(14), port(15)  # both made in the inner session's first test
+    (tmp_path / "test_inner.py").write_text(_INNER)
+    env = {**os.environ, "PBETC_TEST_SHM_NAMES": f"{used},{unused}"}
+    try:
+        proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:randomly", "-p", "no:cacheprovider",
+                               "-p", "no:xdist", "-p", "tests.conftest", "--rootdir", str(tmp_path),
+                               str(tmp_path / "test_inner.py")], cwd=root, env=env, capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert "2 passed" in proc.stdout, proc.stdout
+        assert not (SHM / used).exists() and (SHM / unused).exists()
+    finally:
+        for name in (used, unused):
+            (SHM / name).unlink(missing_ok=True)
