@@ -93,6 +93,10 @@ def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
             wait_sim_time(watcher, t_kill + 10.0, [monitor, new, plant])
         finally:
             watcher.close()
+        # the monitor first: the graph stops the last started first, and a monitor that outlived the restarted
+        # trigger by its trigger timeout (2 s) would count the stop as a second outage (seen once: the plant
+        # took 2 s to stop under load)
+        assert monitor.stop() == 0
         assert graph.stop() == {"monitor": 0, "trigger": -signal.SIGKILL, "plant": 0, "trigger_restarted": 0}
     p, m, t2 = plant.summary(), monitor.summary(), new.summary()
     applied = [r for r in p["inputs"] if r["outcome"] == "applied"]
