@@ -192,7 +192,7 @@ def test_fifty_ms_input_delay_actuation_delay_and_the_triggers_m_use_the_held_in
     # and where the plant kept up (at most a sample behind), it adds the trigger's reaction (up to 300 ms beside
     # a second job) to the link's 50 ms (less the 1 ms of stamping): never shorter. How many updates found the
     # plant keeping up is the machine's load (2 of 9 beside a CPU hog on 2 cores), so one is enough
-    on_time = [r["delay_s"] for r in records if r["j"] not in part or -part[r["j"]]["plant"] <= sp * 1e3]
+    on_time = [r["delay_s"] for r in records if r["j"] in part and -part[r["j"]]["plant"] <= sp * 1e3]
     assert len(on_time) >= 1 and min(on_time) >= 0.049, \
         f"actuation delays {np.round(delays * 1e3, 2).tolist()} ms; where they went: {parts}"
     assert mon["actuation"][0]["delay_s"] == pytest.approx(0.0, abs=1e-12)
