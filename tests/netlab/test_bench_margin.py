@@ -1,12 +1,12 @@
-"""The pure helpers of scripts/bench_network.py: the delay-margin bisection and the barrier verdict
-(no lab, no ROS: the bisection is fed a threshold function)."""
+"""The pure helpers of scripts/bench_network.py's loop runs (scripts/loop_faults.py): the delay-margin
+bisection and the barrier verdict (no lab, no ROS: the bisection is fed a threshold function)."""
 import importlib.util
 from pathlib import Path
 
 import pytest
 
-_PATH = Path(__file__).resolve().parents[2] / "scripts" / "bench_network.py"
-_spec = importlib.util.spec_from_file_location("bench_network", _PATH)
+_PATH = Path(__file__).resolve().parents[2] / "scripts" / "loop_faults.py"
+_spec = importlib.util.spec_from_file_location("loop_faults", _PATH)
 assert _spec is not None and _spec.loader is not None
 bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench)
