@@ -1,5 +1,6 @@
-"""The layout's size rules: no module over 500 lines; in pbetc_ros and the loop's accounting no function
-over 60 lines or a cyclomatic complexity over 15 (measured by ruff's mccabe rule, C901)."""
+"""The layout's size rules: no module over 500 lines (the packages, the scripts and the tests); in pbetc_ros and
+the loop's accounting no function over 60 lines or a cyclomatic complexity over 15 (measured by ruff's mccabe
+rule, C901)."""
 import ast
 import shutil
 import subprocess
@@ -11,9 +12,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("pbetc_core", "msg_schemas", "pbetc_ros", "netlab")
 STRICT = ("pbetc_ros", "pbetc_core/accounting")  # where the function rules hold without exception
-LONG_MODULES = {
-    "pbetc_core/blocks.py": "the blocks engine's hot loops, reworked on the performance branch",
-}
 
 
 def modules(*roots):
@@ -22,8 +20,8 @@ def modules(*roots):
 
 
 def test_no_module_over_500_lines():
-    long = {str(p.relative_to(ROOT)): n for p in modules(*PACKAGES)
-            if (n := len(p.read_text().splitlines())) > 500 and str(p.relative_to(ROOT)) not in LONG_MODULES}
+    long = {str(p.relative_to(ROOT)): n for p in modules(*PACKAGES, "scripts", "tests")
+            if (n := len(p.read_text().splitlines())) > 500}
     assert not long, long
 
 
