@@ -28,7 +28,7 @@ from pbetc_core.accounting import LoopAccounting, Processed
 from pbetc_core.lyapunov import ProfileFunctionals
 
 from .common import feedback_parameter, input_publishers, profile_publishers, require_positive, run_node
-from .node import PbetcNode, ProfileStream
+from .node import DEAF_AFTER_S, PbetcNode, ProfileStream
 from .summaries import MonitorSummary, plant_confirmation, trigger_report
 from .telemetry import TelemetryPublisher, telemetry_rate
 
@@ -55,6 +55,8 @@ class MonitorNode(PbetcNode):
         self.functionals = ProfileFunctionals(self.design)
         self.acc = LoopAccounting(self.design, scenario.c, scenario.strategy.robust, self.period)
         self.trigger_seen_wall: float | None = None
+        self._said_deaf_to_inputs = False
+        self._first_ack_wall: float | None = None  # time.monotonic() of the first acknowledgement
         self.rejected_inputs = 0
         self._late_starts = 0
         # one rate limit per condition, so one kind of warning never hides another (a lambda each: rclpy's logger
@@ -136,6 +138,8 @@ class MonitorNode(PbetcNode):
     def on_applied(self, msg: object) -> None:
         got = self._decode(ms.APPLIED_INPUT, msg)
         if got is not None:
+            if self._first_ack_wall is None:
+                self._first_ack_wall = time.monotonic()
             self.acc.acknowledgement(got.epoch, got.j, got.t, got.U)
             self.drain()
 
@@ -217,9 +221,24 @@ class MonitorNode(PbetcNode):
             **self.auth.summary(),
         }
 
+    def _deaf_to_inputs(self, c: Mapping[str, Any]) -> str | None:
+        """The plant has acknowledged inputs for DEAF_AFTER_S s and a trigger publishes pbetc/boundary_input, yet
+        none arrived here: the text saying so (logged once), else None."""
+        first = self._first_ack_wall
+        if c["boundary_input_received"] or c["input_publishers"] < 1 or first is None \
+                or time.monotonic() - first < DEAF_AFTER_S:
+            return None
+        text = (f"the plant acknowledged {c['acknowledged']} inputs in {DEAF_AFTER_S:g} s and none of them arrived "
+                "here from the trigger that publishes pbetc/boundary_input: this reader may be deaf to it (started "
+                "again after a crash, Fast DDS can do that: eProsima/Fast-DDS#5053, seen over UDPv4 too)")
+        if not self._said_deaf_to_inputs:
+            self._said_deaf_to_inputs = True
+            self.get_logger().warning(text)
+        return text
+
     def status(self, c: Mapping[str, Any]) -> tuple[int, str, float]:
         t = max(c["t"], 0.0)
-        deaf = self.deaf(self.stream.samples, c["profile_publishers"])
+        deaf = self.deaf(self.stream.samples, c["profile_publishers"]) or self._deaf_to_inputs(c)
         if deaf:
             return ms.LEVEL_WARN, deaf, t
         if self.stream.samples and self.stream.silent_for() > self.silence_timeout:

@@ -140,7 +140,7 @@ class PbetcNode(Node):
             return None
         text = (f"a plant publishes pbetc/profile but no sample arrived in {DEAF_AFTER_S:g} s: it may still wait "
                 "for its peers, or this reader is deaf (started again after a crash, Fast DDS shared memory can do "
-                "that: eProsima/Fast-DDS#5053; FASTDDS_BUILTIN_TRANSPORTS=UDPv4 avoids it)")
+                "that: eProsima/Fast-DDS#5053; rarer with FASTDDS_BUILTIN_TRANSPORTS=UDPv4)")
         if not self._said_deaf:
             self._said_deaf = True
             self.get_logger().warning(text)

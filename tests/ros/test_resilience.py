@@ -42,8 +42,9 @@ def wait_sim_time(watcher, t, nodes, ns="/", timeout=90):
 def crash_safe(graph):
     """UDP only for the nodes of a test that SIGKILLs one and starts it again: over Fast DDS shared memory a
     reader restarted after a crash can match its writer and yet never receive a sample (eProsima/Fast-DDS
-    #5053; seen here once in 40 restarts: the new trigger heard nothing in 60 s). Not what these tests are
-    about; docs/limits.md tells users."""
+    #5053; seen here once in 40 restarts: the new trigger heard nothing in 60 s). Over UDPv4 it was seen once
+    too (a restarted monitor got the plant's samples but no input in 60 s, beside another job), so it is rarer
+    here, not gone. Not what these tests are about; docs/limits.md tells users."""
     graph.env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     return graph
 
