@@ -23,7 +23,11 @@ def shm_names():
 
     def make(name, keep_open=False):
         path = SHM / name
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
+        except FileExistsError:  # left by an earlier run that had this process id (a live one cannot)
+            path.unlink()
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)
         made.append((path, fd if keep_open else None))
         if not keep_open:
             os.close(fd)
