@@ -55,7 +55,6 @@ class MonitorNode(PbetcNode):
         self.functionals = ProfileFunctionals(self.design)
         self.acc = LoopAccounting(self.design, scenario.c, scenario.strategy.robust, self.period)
         self.trigger_seen_wall: float | None = None
-        self._said_deaf_to_inputs = False
         self._first_ack_wall: float | None = None  # time.monotonic() of the first acknowledgement
         self.rejected_inputs = 0
         self._late_starts = 0
@@ -231,10 +230,7 @@ class MonitorNode(PbetcNode):
         text = (f"the plant acknowledged {c['acknowledged']} inputs in {DEAF_AFTER_S:g} s and none of them arrived "
                 "here from the trigger that publishes pbetc/boundary_input: this reader may be deaf to it (started "
                 "again after a crash, Fast DDS can do that: eProsima/Fast-DDS#5053, seen over UDPv4 too)")
-        if not self._said_deaf_to_inputs:
-            self._said_deaf_to_inputs = True
-            self.get_logger().warning(text)
-        return text
+        return self.warn_once("deaf to inputs", text)
 
     def status(self, c: Mapping[str, Any]) -> tuple[int, str, float]:
         t = max(c["t"], 0.0)

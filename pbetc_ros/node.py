@@ -55,7 +55,7 @@ class PbetcNode(Node):
         for text in self.auth.start_warnings() + [t for t in (security_unavailable(),) if t]:
             self.get_logger().warning(text)
         self.started_wall = self.status_wall = time.monotonic()
-        self._said_deaf = False
+        self._warned_once: set[str] = set()
         self.finished = False
         self.status_pub = self.create_publisher(ms.DIAGNOSTICS.msg_class(), ms.DIAGNOSTICS.name,
                                                 ms.DIAGNOSTICS.qos_profile())
@@ -141,8 +141,12 @@ class PbetcNode(Node):
         text = (f"a plant publishes pbetc/profile but no sample arrived in {DEAF_AFTER_S:g} s: it may still wait "
                 "for its peers, or this reader is deaf (started again after a crash, Fast DDS shared memory can do "
                 "that: eProsima/Fast-DDS#5053; rarer with FASTDDS_BUILTIN_TRANSPORTS=UDPv4)")
-        if not self._said_deaf:
-            self._said_deaf = True
+        return self.warn_once("deaf", text)
+
+    def warn_once(self, key: str, text: str) -> str:
+        """Log ``text`` as a warning the first time ``key`` comes (a status repeats it), and return it."""
+        if key not in self._warned_once:
+            self._warned_once.add(key)
             self.get_logger().warning(text)
         return text
 
