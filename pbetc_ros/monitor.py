@@ -55,7 +55,9 @@ class MonitorNode(PbetcNode):
         self.functionals = ProfileFunctionals(self.design)
         self.acc = LoopAccounting(self.design, scenario.c, scenario.strategy.robust, self.period)
         self.trigger_seen_wall: float | None = None
-        self._first_ack_wall: float | None = None  # time.monotonic() of the first acknowledgement
+        # time.monotonic() since which an input the plant acknowledged has not arrived here and no input has
+        # arrived at all (None: every acknowledged input arrived, or inputs arrive)
+        self._unheard_since: float | None = None
         self.rejected_inputs = 0
         self._late_starts = 0
         # one rate limit per condition, so one kind of warning never hides another (a lambda each: rclpy's logger
@@ -129,6 +131,7 @@ class MonitorNode(PbetcNode):
         return got if self.auth.epoch_ok(self.resolved(topic), got.epoch) else None
 
     def on_input(self, msg: object) -> None:
+        self._unheard_since = None  # an input arrived (accepted or not): this reader hears the trigger
         got = self._decode(ms.BOUNDARY_INPUT, msg)
         if got is not None:
             self.acc.decision(got.epoch, got.j, got.t)
@@ -137,8 +140,8 @@ class MonitorNode(PbetcNode):
     def on_applied(self, msg: object) -> None:
         got = self._decode(ms.APPLIED_INPUT, msg)
         if got is not None:
-            if self._first_ack_wall is None:
-                self._first_ack_wall = time.monotonic()
+            if (got.epoch, got.j) not in self.acc.decisions and self._unheard_since is None:
+                self._unheard_since = time.monotonic()
             self.acc.acknowledgement(got.epoch, got.j, got.t, got.U)
             self.drain()
 
@@ -221,20 +224,19 @@ class MonitorNode(PbetcNode):
         }
 
     def _deaf_to_inputs(self, c: Mapping[str, Any]) -> str | None:
-        """The plant has acknowledged inputs for DEAF_AFTER_S s and a trigger publishes pbetc/boundary_input, yet
-        none arrived here: the text saying so (logged once), else None."""
-        first = self._first_ack_wall
-        if c["boundary_input_received"] or c["input_publishers"] < 1 or first is None \
-                or time.monotonic() - first < DEAF_AFTER_S:
+        """The plant acknowledged an input that did not arrive here, no input has arrived since for DEAF_AFTER_S,
+        and a trigger publishes pbetc/boundary_input: the text saying so (logged once), else None."""
+        since = self._unheard_since
+        if since is None or c["input_publishers"] < 1 or time.monotonic() - since < DEAF_AFTER_S:
             return None
-        text = (f"the plant acknowledged {c['acknowledged']} inputs in {DEAF_AFTER_S:g} s and none of them arrived "
-                "here from the trigger that publishes pbetc/boundary_input: this reader may be deaf to it (started "
-                "again after a crash, Fast DDS can do that: eProsima/Fast-DDS#5053, seen over UDPv4 too)")
-        return self.warn_once("deaf to inputs", text)
+        return self.warn_once("deaf to inputs", (
+            f"the plant acknowledged an input that did not arrive here, and no input came from the trigger on "
+            f"pbetc/boundary_input in the {DEAF_AFTER_S:g} s since: this reader may be deaf to it (started again "
+            "after a crash, Fast DDS can do that: eProsima/Fast-DDS#5053, seen over UDPv4 too)"))
 
     def status(self, c: Mapping[str, Any]) -> tuple[int, str, float]:
         t = max(c["t"], 0.0)
-        deaf = self.deaf(self.stream.samples, c["profile_publishers"]) or self._deaf_to_inputs(c)
+        deaf = self.deaf(self.stream.samples, c["profile_publishers"])
         if deaf:
             return ms.LEVEL_WARN, deaf, t
         if self.stream.samples and self.stream.silent_for() > self.silence_timeout:
@@ -242,7 +244,11 @@ class MonitorNode(PbetcNode):
         if self._trigger_gone():
             return ms.LEVEL_WARN, "no trigger: open loop", t
         level = ms.LEVEL_WARN if (c["barrier_violations"] or self.stream.lost) else ms.LEVEL_OK
-        return level, "barrier violated" if c["barrier_violations"] else "ok", t
+        text = "barrier violated" if c["barrier_violations"] else "ok"
+        unheard = self._deaf_to_inputs(c)
+        if unheard:
+            return ms.LEVEL_WARN, unheard if text == "ok" else f"{text}; {unheard}", t
+        return level, text, t
 
 
 def make_monitor() -> MonitorNode:

@@ -25,7 +25,8 @@ from .summaries import status_values
 __all__ = ["PbetcNode", "ProfileStream", "DEAF_AFTER_S"]
 
 DEAF_AFTER_S = 10.0
-"""Wall seconds a plant may be in the graph without a single sample arriving before a reader says it is deaf."""
+"""Wall seconds before a reader says it may be deaf: a plant in the graph and no sample (trigger, monitor), or an
+acknowledged input not received and no input since, with a trigger in the graph (monitor)."""
 
 
 def _short(value: Any) -> str:

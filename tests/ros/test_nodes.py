@@ -95,7 +95,7 @@ def test_a_reader_with_a_plant_in_the_graph_but_no_sample_says_it_may_be_deaf(tm
 def test_a_monitor_whose_inputs_the_plant_acknowledges_but_that_gets_none_says_it_may_be_deaf(tmp_path, domain_id):
     """An input publisher that never publishes while acknowledgements arrive (a monitor restarted after a crash
     was seen to match the trigger and to receive the plant's acknowledgements, but no input in 60 s, over
-    UDPv4): the monitor says so on /diagnostics DEAF_AFTER_S after the first acknowledgement, not before."""
+    UDPv4): the monitor says so on /diagnostics DEAF_AFTER_S after the acknowledgement, not before."""
     from pbetc_ros.node import DEAF_AFTER_S
 
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2}) as graph:
@@ -114,17 +114,17 @@ def test_a_monitor_whose_inputs_the_plant_acknowledges_but_that_gets_none_says_i
             _wait_status(watcher, "pbetc/monitor", lambda v: v.get("acknowledged", 0) >= 1, 30,
                          "the monitor to count the acknowledgement", nodes)
             early, early_at = watcher.latest["pbetc/monitor"], time.monotonic()
-            watcher.wait(lambda: "none of them arrived" in watcher.latest.get("pbetc/monitor", {}).get("message", ""),
+            watcher.wait(lambda: "did not arrive here" in watcher.latest.get("pbetc/monitor", {}).get("message", ""),
                          DEAF_AFTER_S + 20, "the monitor to say no input arrived", nodes)
             status = watcher.latest["pbetc/monitor"]
             assert status["level"] == ms.LEVEL_WARN and "Fast-DDS#5053" in status["message"], status
             assert time.monotonic() - sent >= DEAF_AFTER_S
             if early_at - sent < DEAF_AFTER_S:  # the monitor got the acknowledgement after it was sent
-                assert "none of them arrived" not in early["message"], early
+                assert "did not arrive here" not in early["message"], early
         finally:
             watcher.close()
         assert graph.stop() == {"monitor": 0}
-    assert (tmp_path / "monitor.log").read_text().count("none of them arrived") == 1  # logged once
+    assert (tmp_path / "monitor.log").read_text().count("did not arrive here") == 1  # logged once
 
 
 def test_malformed_profiles_are_rejected_counted_and_the_loop_goes_on(tmp_path, domain_id):

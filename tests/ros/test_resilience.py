@@ -100,6 +100,7 @@ def test_trigger_killed_and_restarted_mid_run(tmp_path, domain_id):
         assert monitor.stop() == 0
         assert graph.stop() == {"monitor": 0, "trigger": -signal.SIGKILL, "plant": 0, "trigger_restarted": 0}
     p, m, t2 = plant.summary(), monitor.summary(), new.summary()
+    assert "may be deaf" not in monitor.output()  # it heard the new trigger's inputs
     applied = [r for r in p["inputs"] if r["outcome"] == "applied"]
     keys = [(r["epoch"], r["j"]) for r in applied]
     assert keys == sorted(keys) and len(set(keys)) == len(keys)  # strictly increasing: never an older input
@@ -318,6 +319,7 @@ def test_monitor_and_recorder_killed_and_restarted_mid_run(tmp_path, domain_id):
     assert codes == {"recorder": -signal.SIGKILL, "monitor": -signal.SIGKILL, "trigger": 0, "plant": 0,
                      "monitor_restarted": 0, "recorder_restarted": 0}, codes
     p, t, m2 = plant.summary(), trigger.summary(), monitor2.summary()
+    assert "may be deaf" not in monitor2.output()
     # the loop never noticed: every decision of the one trigger epoch applied, none stale or repeated twice
     applied = {(r["epoch"], r["j"]) for r in p["inputs"] if r["outcome"] == "applied"}
     sent = [(r["epoch"], r["j"]) for r in t["sends"]]
