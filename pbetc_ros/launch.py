@@ -233,9 +233,9 @@ class Graph:
         that were the lock or port semaphore beside such a segment then, and that no live process uses any more:
         the same files, by device and inode (:meth:`pbetc_ros.shm.ShmRecord.remove_stale`). A node killed by a
         signal leaves its own; a clean exit can leave a port segment whose last user goes after it, or a port's
-        semaphore. Files of other processes are left alone, even unused ones. Call it again after closing a
-        participant of this process. Placed nodes (a lab's hosts) have their own /dev/shm, which goes with the
-        lab: none of their files is here."""
+        semaphore. Files its nodes were not seen to use are left alone, even unused ones. Call it again after
+        closing a participant of this process. Placed nodes (a lab's hosts) have their own /dev/shm, which goes
+        with the lab: none of their files is here."""
         return self.shm.remove_stale()
 
     def __enter__(self) -> Graph:

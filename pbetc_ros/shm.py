@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 __all__ = ["SHM", "FileId", "ShmRecord", "dds_shm_files", "stale_dds_shm", "with_port_companions", "process_tree",
@@ -86,25 +86,33 @@ def _shm_ids(names: set[str]) -> dict[str, FileId]:
     return out
 
 
-def stale_dds_shm(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+def stale_dds_shm(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
                   ignore_pids: frozenset[int] = frozenset()) -> set[str]:
-    """The Fast DDS files (or others by ``prefixes``) created since ``before`` that no live process uses
+    """The Fast DDS files (or others by ``prefixes``) created since ``before`` (names, or names with the
+    identities they had: a file made again under an old name is new) that no live process uses
     (``ignore_pids``: processes about to exit, whose use does not count). A port's semaphore
     ``sem.fastrtps_port<N>_mutex`` is open only while a participant opens the port, so it counts as in use
     while its segment ``fastrtps_port<N>`` is there and not stale itself."""
     return set(_stale_ids(before, prefixes, ignore_pids))
 
 
-def _stale_ids(before: set[str], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
-               ignore_pids: frozenset[int] = frozenset()) -> dict[str, FileId]:
-    """:func:`stale_dds_shm` with the files' identities. A name whose file changed while the processes were
-    looked at (made again, or opened by a process already looked at) is left out."""
-    new = dds_shm_files(prefixes) - before
-    if not new:
+def _new_ids(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...]) -> dict[str, FileId]:
+    """The files (by ``prefixes``) there now that are not in ``before``, with their identities."""
+    if isinstance(before, Mapping):
+        return {n: i for n, i in _shm_ids(dds_shm_files(prefixes)).items() if before.get(n) != i}
+    return _shm_ids(dds_shm_files(prefixes) - before)
+
+
+def _stale_ids(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
+               ignore_pids: frozenset[int] = frozenset(), among: set[FileId] | None = None) -> dict[str, FileId]:
+    """:func:`stale_dds_shm` with the files' identities (only those ``among``, if given: the scan of every
+    process is skipped when none is left). A name whose file was made again while the processes were looked
+    at is left out."""
+    ids = {n: i for n, i in _new_ids(before, prefixes).items() if among is None or i in among}
+    if not ids:
         return {}
-    ids = _shm_ids(new)
     used = _used_ids(ignore_pids)
-    stale = {n: i for n, i in _shm_ids(new).items() if i not in used and ids.get(n) == i}
+    stale = {n: i for n, i in _shm_ids(set(ids)).items() if i not in used and ids[n] == i}
     present = dds_shm_files()
     return {n: i for n, i in stale.items()
             if (port := _port_of_mutex(n)) is None or port not in present or port in stale}
@@ -225,7 +233,7 @@ class ShmRecord:
     def __init__(self, pids: Callable[[], set[int]], sample_s: float = 0.5,
                  prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES) -> None:
         self.pids, self.sample_s, self.prefixes = pids, sample_s, prefixes
-        self.before = dds_shm_files(prefixes)
+        self.before: dict[str, FileId] = _shm_ids(dds_shm_files(prefixes))
         self._seen: dict[FileId, str] = {}
         self._lock = threading.Lock()
         self._done = threading.Event()  # set: the sampler is to stop
@@ -260,7 +268,11 @@ class ShmRecord:
     def note(self, found: dict[str, FileId]) -> None:
         """Count ``found`` (:func:`shm_ids_of`) as seen, with the lock and semaphore files there now of each
         segment among them (:func:`with_port_companions`)."""
-        found = {**_shm_ids(with_port_companions(set(found)) - set(found)), **found}
+        companions = _shm_ids(with_port_companions(set(found)) - set(found))
+        # a segment gone or made again since it was looked at: the files beside its name may be another owner's
+        changed = {n for n, i in found.items() if _shm_ids({n}).get(n) != i}
+        not_theirs = with_port_companions(changed)
+        found = {**{n: i for n, i in companions.items() if n not in not_theirs}, **found}
         with self._lock:
             self._seen.update((i, n) for n, i in found.items())
 
@@ -273,14 +285,23 @@ class ShmRecord:
         with self._lock:
             return set(self._seen.values())
 
+    def baseline(self) -> dict[str, FileId]:
+        """The files there now that were not seen, with their identities: a ``before`` for :meth:`remove_stale`
+        under which the files seen so far and still there are looked at again."""
+        with self._lock:
+            seen = set(self._seen)
+        return {n: i for n, i in _shm_ids(dds_shm_files(self.prefixes)).items() if i not in seen}
+
     def ours(self, names: set[str]) -> set[str]:
         """Those of ``names`` whose file now is one that was seen."""
         with self._lock:
             seen = set(self._seen)
         return {n for n, i in _shm_ids(names).items() if i in seen}
 
-    def remove_stale(self, before: set[str] | None = None, ignore_pids: frozenset[int] = frozenset()) -> list[str]:
-        """Remove the files created since ``before`` (default: since the record was made) that were seen and that
+    def remove_stale(self, before: Mapping[str, FileId] | None = None,
+                     ignore_pids: frozenset[int] = frozenset()) -> list[str]:
+        """Remove the files created since ``before`` (names with identities; default: the files there when the
+        record was made, and :meth:`baseline` gives another) that were seen and that
         no live process but ``ignore_pids`` uses any more: the same files, by device and inode (a name Fast DDS
         gave one of the processes' files can name another job's file by now). Files not seen are left alone,
         even unused ones: another job's leftovers, a file of a process killed within ``sample_s`` of creating
@@ -289,5 +310,10 @@ class ShmRecord:
         before = self.before if before is None else before
         with self._lock:
             seen = set(self._seen)
-        stale = _stale_ids(before, self.prefixes, ignore_pids)
-        return _unlink({n: i for n, i in stale.items() if i in seen})
+        candidates = {i for i in _new_ids(before, self.prefixes).values() if i in seen}
+        live = self.pids() - ignore_pids
+        if candidates and live:  # in use by the processes watched: no need to look at every other process
+            candidates -= _ids_of(live, only_shm=True)
+        if not candidates:
+            return []
+        return _unlink(_stale_ids(before, self.prefixes, ignore_pids, among=candidates))

@@ -88,31 +88,23 @@ def shm_of_this_session():
     yield record
     record.stop()
     record.remove_stale(ignore_pids=frozenset({me}))
+    if record.sample_errors:
+        import warnings
 
-
-@pytest.fixture(scope="session")
-def _shm_in_use_at_a_teardown():
-    """The session's files that were still in use when a test ended: a later test's clean-up looks at them."""
-    return set()
+        warnings.warn(f"the /dev/shm record lost samples: {record.sample_errors}", stacklevel=1)
 
 
 @pytest.fixture(autouse=True)
-def no_stale_dds_files_after_a_test(shm_of_this_session, _shm_in_use_at_a_teardown):
-    """After each test, the files made during it (or left in use by an earlier one) that the session's
-    processes used and no live process uses any more: Fast DDS numbers its port files machine-wide, so a later
-    test's participant would be given a killed node's port, and a reader on such a port can hear nothing
-    (eProsima/Fast-DDS#5053: matched, yet no sample arrives). A file of a process killed within half a second
-    of making it is not known as the session's and stays."""
-    from pbetc_ros.shm import dds_shm_files
-
-    record, pending = shm_of_this_session, _shm_in_use_at_a_teardown
-    before = dds_shm_files(_SHM_PREFIXES) - pending
+def no_stale_dds_files_after_a_test(shm_of_this_session):
+    """After each test, the session's files (made during it, or earlier and in use until now) that no live
+    process uses any more: Fast DDS numbers its port files machine-wide, so a later test's participant would be
+    given a killed node's port, and a reader on such a port can hear nothing (eProsima/Fast-DDS#5053: matched,
+    yet no sample arrives). A file of a process killed within half a second of making it is not known as the
+    session's and stays."""
+    record = shm_of_this_session
+    before = record.baseline()
     yield
-    new = dds_shm_files(_SHM_PREFIXES) - before
-    if new:
-        record.remove_stale(before)
-        pending.clear()
-        pending.update(record.ours(new))  # still there: in use
+    record.remove_stale(before)
 
 
 @pytest.fixture(scope="session")

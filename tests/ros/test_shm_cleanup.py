@@ -9,7 +9,7 @@ import pytest
 from pbetc_ros.shm import SHM, dds_shm_files
 
 pytestmark = pytest.mark.skipif(not SHM.is_dir(), reason="no /dev/shm on this machine")
-_BASE = 100_000 + 20 * (os.getpid() % 100_000)
+_BASE = 100_000 + 20 * os.getpid()
 
 
 def port(k):
@@ -206,6 +206,20 @@ def test_a_record_of_a_process_tree_removes_a_killed_child_s_files_and_leaves_wh
     assert record.sample_errors == []
 
 
+def test_a_file_made_again_under_a_name_that_was_there_before_is_new(shm_names):
+    """Fast DDS makes a dead owner's port again under its name: a node's file of a name that was there when the
+    record began is still the node's, and goes when stale."""
+    from pbetc_ros.shm import ShmRecord
+
+    name = shm_names(port(16))  # an earlier job's leftover
+    record = ShmRecord(lambda: set())
+    (SHM / name).unlink()
+    shm_names(port(16))  # made again by one of the record's processes
+    with open(SHM / name):
+        record.note_users({os.getpid()})
+    assert record.remove_stale() == [name]
+
+
 def test_shm_ids_of_a_process_with_a_file_name_that_is_not_utf8(tmp_path):
     """Any path can be open in a process the record watches: the sampler must not stop at one."""
     from pbetc_ros.shm import shm_ids_of
@@ -242,28 +256,52 @@ def test_a_child_makes_a_file_and_is_killed(shm_of_this_session):
 def test_the_next_test_finds_it_removed_and_the_unused_file_kept():
     assert not (SHM / NAMES[0]).exists()
     assert (SHM / NAMES[1]).exists()
+
+
+CHILD = []
+
+
+def test_a_child_that_outlives_its_test(shm_of_this_session):
+    CHILD.append(subprocess.Popen([sys.executable, "-c", f"import time; f = open('/dev/shm/{NAMES[2]}', 'x'); "
+                                   "print('ready', flush=True); time.sleep(60)"], stdout=subprocess.PIPE))
+    assert CHILD[0].stdout.readline().strip() == b"ready"
+    deadline = time.monotonic() + 30
+    while NAMES[2] not in shm_of_this_session.seen():
+        assert time.monotonic() < deadline, "not seen"
+        time.sleep(0.05)
+
+
+def test_kills_it():
+    assert (SHM / NAMES[2]).exists()  # in use at the last teardown: kept
+    CHILD[0].kill()
+    CHILD[0].wait()
+
+
+def test_finds_its_file_removed_after_the_test_that_killed_it():
+    assert not (SHM / NAMES[2]).exists()
 '''
 
 
 def test_the_test_session_removes_after_a_test_what_its_killed_child_used_and_nothing_else(tmp_path):
     """tests/conftest.py's own clean-up, in a pytest session of its own (the conftest loaded as a plugin): after a
-    test, the file its killed child used is gone; a file made meanwhile that no process of the session used
-    (another job's) stays, at the end of the session too."""
+    test, the file its killed child used is gone, and so is one of a child that outlived the test that started
+    it, after the test that killed it; a file made meanwhile that no process of the session used (another
+    job's) stays, at the end of the session too."""
     import subprocess
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    used, unused = port(14), port(15)  # both made in the inner session's first test
+    used, unused, outlives = port(14), port(15), port(17)  # all made in the inner session
     (tmp_path / "test_inner.py").write_text(_INNER)
-    env = {**os.environ, "PBETC_TEST_SHM_NAMES": f"{used},{unused}"}
+    env = {**os.environ, "PBETC_TEST_SHM_NAMES": f"{used},{unused},{outlives}"}
     try:
         proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:randomly", "-p", "no:cacheprovider",
                                "-p", "no:xdist", "-p", "tests.conftest", "--rootdir", str(tmp_path),
                                str(tmp_path / "test_inner.py")], cwd=root, env=env, capture_output=True, text=True,
                               timeout=300)
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert "2 passed" in proc.stdout, proc.stdout
+        assert "5 passed" in proc.stdout, proc.stdout
         assert not (SHM / used).exists() and (SHM / unused).exists()
     finally:
-        for name in (used, unused):
+        for name in (used, unused, outlives):
             (SHM / name).unlink(missing_ok=True)
