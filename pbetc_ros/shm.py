@@ -301,12 +301,12 @@ class ShmRecord:
     def remove_stale(self, before: Mapping[str, FileId] | None = None,
                      ignore_pids: frozenset[int] = frozenset()) -> list[str]:
         """Remove the files created since ``before`` (names with identities; default: the files there when the
-        record was made, and :meth:`baseline` gives another) that were seen and that
-        no live process but ``ignore_pids`` uses any more: the same files, by device and inode (a name Fast DDS
-        gave one of the processes' files can name another job's file by now). Files not seen are left alone,
-        even unused ones: another job's leftovers, a file of a process killed within ``sample_s`` of creating
-        it, or a segment's lock file made again by a liveness check after the segment's last sample (Fast DDS
-        opens it with O_CREAT). Returns the names removed."""
+        record was made, and :meth:`baseline` gives another) that were seen and that no live process but
+        ``ignore_pids`` uses any more: the same files, by device and inode (a name Fast DDS gave one of the
+        processes' files can name another job's file by now). Files not seen are left alone, even unused ones:
+        another job's leftovers, a file of a process killed within ``sample_s`` of creating it, or a segment's
+        lock file made again by a liveness check after the segment's last sample (Fast DDS opens it with
+        O_CREAT). Returns the names removed."""
         before = self.before if before is None else before
         with self._lock:
             seen = set(self._seen)
