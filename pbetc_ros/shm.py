@@ -93,7 +93,7 @@ def stale_dds_shm(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, 
     (``ignore_pids``: processes about to exit, whose use does not count). A port's semaphore
     ``sem.fastrtps_port<N>_mutex`` is open only while a participant opens the port, so it counts as in use
     while its segment ``fastrtps_port<N>`` is there and not stale itself."""
-    return set(_stale_ids(before, prefixes, ignore_pids))
+    return set(_stale_ids(_new_ids(before, prefixes), ignore_pids))
 
 
 def _new_ids(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...]) -> dict[str, FileId]:
@@ -103,12 +103,10 @@ def _new_ids(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...])
     return _shm_ids(dds_shm_files(prefixes) - before)
 
 
-def _stale_ids(before: set[str] | Mapping[str, FileId], prefixes: tuple[str, ...] = _DDS_SHM_PREFIXES,
-               ignore_pids: frozenset[int] = frozenset(), among: set[FileId] | None = None) -> dict[str, FileId]:
-    """:func:`stale_dds_shm` with the files' identities (only those ``among``, if given: the scan of every
-    process is skipped when none is left). A name whose file was made again while the processes were looked
-    at is left out."""
-    ids = {n: i for n, i in _new_ids(before, prefixes).items() if among is None or i in among}
+def _stale_ids(ids: dict[str, FileId], ignore_pids: frozenset[int] = frozenset()) -> dict[str, FileId]:
+    """Those of the files ``ids`` (names with the identities they had) that no live process but ``ignore_pids``
+    uses (:func:`stale_dds_shm`); without any, the scan of every process is skipped. A name whose file was
+    made again while the processes were looked at is left out."""
     if not ids:
         return {}
     used = _used_ids(ignore_pids)
@@ -288,14 +286,12 @@ class ShmRecord:
     def baseline(self) -> dict[str, FileId]:
         """The files there now that were not seen, with their identities: a ``before`` for :meth:`remove_stale`
         under which the files seen so far and still there are looked at again."""
-        with self._lock:
-            seen = set(self._seen)
+        seen = self._seen_ids()
         return {n: i for n, i in _shm_ids(dds_shm_files(self.prefixes)).items() if i not in seen}
 
     def ours(self, names: set[str]) -> set[str]:
         """Those of ``names`` whose file now is one that was seen."""
-        with self._lock:
-            seen = set(self._seen)
+        seen = self._seen_ids()
         return {n for n, i in _shm_ids(names).items() if i in seen}
 
     def remove_stale(self, before: Mapping[str, FileId] | None = None,
@@ -307,13 +303,15 @@ class ShmRecord:
         another job's leftovers, a file of a process killed within ``sample_s`` of creating it, or a segment's
         lock file made again by a liveness check after the segment's last sample (Fast DDS opens it with
         O_CREAT). Returns the names removed."""
-        before = self.before if before is None else before
-        with self._lock:
-            seen = set(self._seen)
-        candidates = {i for i in _new_ids(before, self.prefixes).values() if i in seen}
+        seen = self._seen_ids()
+        candidates = {n: i for n, i in _new_ids(self.before if before is None else before, self.prefixes).items()
+                      if i in seen}
         live = self.pids() - ignore_pids
         if candidates and live:  # in use by the processes watched: no need to look at every other process
-            candidates -= _ids_of(live, only_shm=True)
-        if not candidates:
-            return []
-        return _unlink(_stale_ids(before, self.prefixes, ignore_pids, among=candidates))
+            in_use = _ids_of(live, only_shm=True)
+            candidates = {n: i for n, i in candidates.items() if i not in in_use}
+        return _unlink(_stale_ids(candidates, ignore_pids))
+
+    def _seen_ids(self) -> set[FileId]:
+        with self._lock:
+            return set(self._seen)
