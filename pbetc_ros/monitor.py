@@ -140,7 +140,8 @@ class MonitorNode(PbetcNode):
     def on_applied(self, msg: object) -> None:
         got = self._decode(ms.APPLIED_INPUT, msg)
         if got is not None:
-            if (got.epoch, got.j) not in self.acc.decisions and self._unheard_since is None:
+            # epoch 0: the plant's own hold before any trigger's input (an open-loop start), no input to hear
+            if got.epoch > 0 and (got.epoch, got.j) not in self.acc.decisions and self._unheard_since is None:
                 self._unheard_since = time.monotonic()
             self.acc.acknowledgement(got.epoch, got.j, got.t, got.U)
             self.drain()

@@ -95,7 +95,8 @@ def test_a_reader_with_a_plant_in_the_graph_but_no_sample_says_it_may_be_deaf(tm
 def test_a_monitor_whose_inputs_the_plant_acknowledges_but_that_gets_none_says_it_may_be_deaf(tmp_path, domain_id):
     """An input publisher that never publishes while acknowledgements arrive (a monitor restarted after a crash
     was seen to match the trigger and to receive the plant's acknowledgements, but no input in 60 s, over
-    UDPv4): the monitor says so on /diagnostics DEAF_AFTER_S after the acknowledgement, not before."""
+    UDPv4): the monitor says so on /diagnostics DEAF_AFTER_S after the acknowledgement, not before. The plant's
+    acknowledgement of its own initial hold (epoch 0, an open-loop start) is no input: it does not count."""
     from pbetc_ros.node import DEAF_AFTER_S
 
     with Graph(tmp_path, str(PAPER_EXAMPLE_YAML), domain_id, {"loop.telemetry_period": 0.2}) as graph:
@@ -109,9 +110,13 @@ def test_a_monitor_whose_inputs_the_plant_acknowledges_but_that_gets_none_says_i
                                          ms.APPLIED_INPUT.qos_profile())
             _wait_status(watcher, "pbetc/monitor", lambda v: v.get("input_publishers", 0) >= 1
                          and acks.get_subscription_count() >= 1, 30, "the monitor and the publishers matched", nodes)
-            acks.publish(ms.encode_boundary_input(0.0, 1.5, 0, epoch=int(time.time() * 1e3)))
-            sent = time.monotonic()
+            acks.publish(ms.encode_boundary_input(0.0, 0.0, 0, epoch=0))  # the plant's initial hold
             _wait_status(watcher, "pbetc/monitor", lambda v: v.get("acknowledged", 0) >= 1, 30,
+                         "the monitor to count the initial hold's acknowledgement", nodes)
+            time.sleep(3.0)  # not a synchronisation: the gap a monitor counting from the hold would warn early by
+            acks.publish(ms.encode_boundary_input(0.1, 1.5, 0, epoch=int(time.time() * 1e3)))
+            sent = time.monotonic()
+            _wait_status(watcher, "pbetc/monitor", lambda v: v.get("acknowledged", 0) >= 2, 30,
                          "the monitor to count the acknowledgement", nodes)
             early, early_at = watcher.latest["pbetc/monitor"], time.monotonic()
             watcher.wait(lambda: "did not arrive here" in watcher.latest.get("pbetc/monitor", {}).get("message", ""),
